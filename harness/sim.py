@@ -80,6 +80,11 @@ class SimConfig:
     """Floor-aware 3-D fit: the IWR1843 preset's array has no elevation (every detection at z = 0),
     so the planar fit of the authors' reference code reads climbs into forward speed; with the
     front radar's height from the altimeter the floor returns make v_z observable."""
+    down_velocity: bool = False
+    """Fuse the down radar's ego-velocity (its floor returns, 2-D array) with the front radar's
+    (`uavsar.velocity_fusion`): the front radar's azimuth-only array observes the lateral
+    velocity poorly at hover; the down radar's floor returns observe both horizontal axes."""
+    down_ego_solver: str = "mlesac_wls_3d"
     truth_velocity_noise_m_s: float = 0.02
     truth_range_noise_m: float = 0.01
     front_mount: Mount = MOUNT_FORWARD
@@ -235,6 +240,7 @@ class _RadarPipeline:
                                          min_distance_m=cfg.flow_min_distance_m)
         self.pc_params = PointCloudParams()
         self.ego_params = EgoVelocityParams(doppler_resolution_m_s=self.front.velocity_resolution_m_s)
+        self.down_ego_params = EgoVelocityParams(doppler_resolution_m_s=self.down.velocity_resolution_m_s)
         self.tracker = AltitudeTracker(self.down, AltimeterParams(), initial_range_m=None)
         self._last_v: np.ndarray | None = None  # previous valid ego-velocity: resolves ambiguous frames
         self._last_v_t = -np.inf
@@ -265,6 +271,26 @@ class _RadarPipeline:
         h = p_R[2] - sim.scene.floor.z_m
         rng_true = h / max(-bore[2], 1e-6)
         return v_R, v_B, rng_true
+
+    def _fuse_down(self, front_vel, down_adc: np.ndarray, t0: float, timings: dict):
+        """The front estimate fused with the down radar's ego-velocity (body rate from the gyro
+        over the frame's chirps, for the lever arms); the down estimate alone where the front
+        has none."""
+        from radar_emulator.onchip import point_cloud
+        from uavsar.ego_velocity import estimate_ego_velocity
+        from uavsar.velocity_fusion import MountedEstimate, fuse_velocities
+
+        cfg = self.sim.config
+        t = time.perf_counter()
+        pc = point_cloud(down_adc, self.down, self.pc_params)
+        down_vel = estimate_ego_velocity(pc.detections_N5, cfg.down_ego_solver, self.down_ego_params, self.rng_est)
+        omega = self.integrator.mean_rate(t0, t0 + self.front.chirp_loop_time_s)
+        fused = fuse_velocities(
+            [MountedEstimate(front_vel, cfg.front_mount.R_BR, cfg.front_mount.p_BR_B, "front"),
+             MountedEstimate(down_vel, cfg.down_mount.R_BR, cfg.down_mount.p_BR_B, "down")],
+            omega, out_R_BR=cfg.front_mount.R_BR, out_p_BR_B_m=cfg.front_mount.p_BR_B)
+        timings["down_velocity_ms"] = (time.perf_counter() - t) * 1e3
+        return fused
 
     def process(self, t0: float) -> RadarFrameResult | None:
         from uavsar.ego_velocity import estimate_ego_velocity
@@ -336,6 +362,8 @@ class _RadarPipeline:
                 prior = self._last_v if (self._last_v is not None and t_mid - self._last_v_t <= 0.5) else None
                 vel = estimate_ego_velocity(pts, cfg.ego_solver, self.ego_params, self.rng_est, radar_height_m=h_front,
                                             prior_v_R_m_s=prior)
+                if cfg.down_velocity and df.adc_CVS is not None:
+                    vel = self._fuse_down(vel, df.adc_CVS, t0, timings)
                 if vel.valid:
                     self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
                 timings["ego_velocity_ms"] = (time.perf_counter() - t) * 1e3

@@ -196,6 +196,31 @@ def test_sub_bin_velocity_is_not_a_dead_band(solver, v_R):
     assert np.max(np.abs(mean - v[:2])) < RES_M_S / 4, (mean, v)
 
 
+@pytest.mark.parametrize("solver", [EgoSolver.MLESAC_WLS_3D, EgoSolver.MLESAC_WLS_GROUND])
+def test_hover_branch_claims_no_rest_where_the_points_do_not_look(solver):
+    """An azimuth-only radar (every detection at z = 0) at hover, with its detections within
+    +/-10 deg of the boresight, drifting sideways below a Doppler bin: the hover branch must not
+    report v_y = 0 with a small sigma (it once did, 0.021 m/s, while PX4 swayed at 0.15 m/s).
+    The missing elevation is unobserved (the wide prior variance), and the lateral sigma covers
+    the error: over 30 clouds the normalised lateral error stays below 3 sigma.
+    """
+    rng = np.random.default_rng(21)
+    v = np.array([0.004, 0.018, 0.0])
+    for _ in range(30):
+        pts, _ = make_test_cloud(v, rng, person=False, n_ghosts=0, spurious_fraction=0.0, el_deg=(0.0, 0.0))
+        az = np.deg2rad(rng.uniform(-10.0, 10.0, len(pts)))
+        r = np.linalg.norm(pts[:, :3], axis=1)
+        u = np.c_[np.cos(az), np.sin(az), np.zeros_like(az)]
+        pts[:, :3] = u * r[:, None]
+        pts[:, 3] = np.round((-(u @ v) + 0.01 * rng.standard_normal(len(u))) / RES_M_S) * RES_M_S
+        est = estimate_ego_velocity(pts, solver, PARAMS, rng, radar_height_m=50.0)
+        assert est.valid
+        if est.zero_velocity:
+            assert est.covariance[2, 2] == pytest.approx(PARAMS.planar_vz_var_m2_s2)
+        sy = np.sqrt(est.covariance[1, 1])
+        assert abs(est.v_R_m_s[1] - v[1]) < 3.0 * sy + 1e-9, (est.v_R_m_s, sy, est.solver)
+
+
 def test_bad_input_flagged_with_reason():
     rng = np.random.default_rng(15)
     good, _ = make_test_cloud((0.5, 0.0, 0.0), rng)

@@ -28,3 +28,27 @@ def test_front_radar_truth_velocity_includes_the_lever_arm_in_a_pure_yaw():
     assert abs(v_R[0]) < 1e-4  # across the boresight, not along it
     # turning right in FRD carries the nose to the right: the radar's y (left) is negative
     assert v_R[1] < 0
+
+
+def test_down_radar_velocity_fused_into_the_front_estimate():
+    """`SimConfig.down_velocity`: the frame's velocity is the fusion of both radars (both named
+    in ``extra['sources']``), expressed at the front radar, within 0.05 m/s of the truth for a
+    level vehicle drifting sideways at 0.2 m/s 1.5 m over the lab floor. The down radar needs the
+    benchmark's 2,000 scatterers: the flight preset's 400 give it about 10 detections, too few
+    for a fit (``docs/odometry.md``)."""
+    sim = Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=0, down_velocity=True, max_scatterers_down=2000))
+    yaw = 0.0
+    v_N = np.array([0.0, 0.2, 0.0])  # to the vehicle's right (east, facing north)
+    hist = PoseHistory(horizon_s=1.0, rate_hz=250.0)
+    x0 = np.array([0.0, 0.0, -1.5])
+    q = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    ts = np.arange(0.0, 0.6, 0.004)
+    for t in ts:
+        hist.append_ned(float(t), x0 + v_N * t, q)
+    sim.history = hist
+    sim._radar.integrator.add_gyro(ts, np.zeros((len(ts), 3)))
+    res = sim._radar.process(0.2)
+    v = res.velocity
+    assert v.valid and v.extra["sources"] == ["front", "down"], (v.reason, v.extra)
+    assert np.linalg.norm(v.v_R_m_s - res.truth_v_R_m_s) < 0.05, (v.v_R_m_s, res.truth_v_R_m_s)
+    assert "down_velocity_ms" in res.process_ms

@@ -388,33 +388,43 @@ def _quality(inlier_ratio: float, cov_33: np.ndarray) -> float:
 
 def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams, solver: str) -> VelocityEstimate | None:
     """Hover: most ``|d|`` within ``k`` Doppler bins -> the least-squares fit of those points
-    (sub-bin, near 0), covariance ``(res/2)^2 (H^T H)^-1``."""
+    (sub-bin, near 0), covariance ``(res/2)^2 (H^T H)^-1``.
+
+    Directions the near-zero points do not observe (eigenvalues of ``H^T H`` below
+    ``1 / max_condition^2`` of the largest: the front radar's missing elevation, or the lateral
+    axis of detections all near the boresight) are not claimed to be at rest: they get 0 with
+    the wide prior variance ``planar_vz_var_m2_s2``, so a fusion or the autopilot takes them from
+    elsewhere. A fit that is not small (above ``2 k`` resolutions) is not a hover: ``None``, and
+    the consensus fit decides.
+    """
     res = params.doppler_resolution_m_s
     near = np.abs(cloud.y_N) <= params.zero_velocity_k * res
     frac = float(near.mean())
     if frac < params.zero_velocity_fraction or near.sum() < params.min_inliers:
         return None
     H = cloud.u_N3[near][:, :2] if planar else cloud.u_N3[near]
-    HtH = H.T @ H
-    cond = float(np.linalg.cond(HtH))
+    lam, Q = np.linalg.eigh(H.T @ H)
+    if not (np.all(np.isfinite(lam)) and lam[-1] > 0):
+        return None
+    seen = lam > lam[-1] / params.max_condition**2
+    lam_seen = np.where(seen, lam, 1.0)
+    # below a Doppler bin the velocity is not zero, only small: the least-squares fit of the
+    # near-zero points keeps the sub-bin information (rounded Dopplers of points at different
+    # angles dither it) instead of a dead band the position loop would drift inside
+    v_k = Q @ np.where(seen, (Q.T @ (H.T @ cloud.y_N[near])) / lam_seen, 0.0)
+    if not (np.all(np.isfinite(v_k)) and np.linalg.norm(v_k) <= 2.0 * params.zero_velocity_k * res):
+        return None
+    cov_kk = (Q * np.where(seen, (res / 2) ** 2 / lam_seen, params.planar_vz_var_m2_s2)) @ Q.T
+    cond = float(np.sqrt(lam[-1] / lam[seen].min()))
     v = np.zeros(3)
-    if not np.isfinite(cond) or cond > params.max_condition**2:
-        cov_kk = np.eye(H.shape[1]) * (res / 2) ** 2 * len(H) / max(np.trace(HtH), 1e-12) * H.shape[1]
-    else:
-        cov_kk = (res / 2) ** 2 * np.linalg.inv(HtH)
-        # below a Doppler bin the velocity is not zero, only small: the least-squares fit of the
-        # near-zero points keeps the sub-bin information (rounded Dopplers of points at different
-        # angles dither it) instead of a dead band the position loop would drift inside
-        v_k = np.linalg.solve(HtH, H.T @ cloud.y_N[near])
-        if np.all(np.isfinite(v_k)) and np.linalg.norm(v_k) <= 2.0 * params.zero_velocity_k * res:
-            v[: H.shape[1]] = v_k
+    v[: H.shape[1]] = v_k
     cov = _embed_cov(cov_kk, planar, params.planar_vz_var_m2_s2)
     inliers = np.zeros(cloud.n_input, bool)
     inliers[cloud.rows_N[near]] = True
     return VelocityEstimate(
         v_R_m_s=v, covariance=cov, inliers=inliers, quality=_quality(frac, cov), valid=True, reason="",
         n_inliers=int(near.sum()), inlier_ratio=frac, solver=solver, zero_velocity=True,
-        condition=float(np.sqrt(cond)) if np.isfinite(cond) else float("inf"),
+        condition=cond,
     )
 
 

@@ -277,3 +277,45 @@ def test_units_round_and_saturate():
     assert units.m2_to_cm2_u8(float("nan")) == 255
     with pytest.raises(units.MavlinkUnitError):
         units.s_to_us(float("nan"))
+
+
+class _FakeLockstepBridge:
+    """FAKE of `HilBridge` for the lockstep loop alone (unit test only): records the flow of
+    every radar frame sent and answers with a scripted actuator command by vehicle time."""
+
+    def __init__(self, script):
+        self.script, self.flows, self._t = script, [], 0.0
+
+    def send_step(self, step):
+        self._t = float(step.state.t_s)
+        if step.radar is not None:
+            self.flows.append((self._t, step.radar.flow))
+
+    def receive_actuators(self):
+        from harness.px4.bridge import ActuatorCommand
+
+        armed, u = next((a, u) for t_end, a, u in self.script if self._t < t_end)
+        controls = np.zeros(16)
+        controls[:4] = u
+        return ActuatorCommand(int(self._t * 1e6), controls, armed, True)
+
+
+def test_landed_flow_covers_the_spool_up_on_the_ground_and_stops_at_lift_off():
+    """Disarmed, then armed with motors below lift-off (the vehicle on its feet, the down radar
+    inside its minimum range): flow from the landed height, so ekf2 need not dead-reckon from
+    arming to the first valid range of the climb. From the first lift-off command on, never
+    again, even if the thrust drops below hover (a descent in the air)."""
+    from harness.px4.backend import _Lockstep
+
+    sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=4, truth_range_min_m=0.2))
+    u_hover = sim.vehicle.params.hover_throttle
+    script = [(1.0, False, 0.0), (2.0, True, 0.5 * u_hover), (2.6, True, 1.15 * u_hover), (9.0, True, 0.7 * u_hover)]
+    bridge = _FakeLockstepBridge(script)
+    loop = _Lockstep(sim, bridge, max_sim_s=3.2, truth_every=10, landed_range_m=0.06)
+    loop.run()  # until the vehicle-time limit
+    assert "vehicle-time limit" in str(loop.error)
+    landed = [(t, f) for t, f in bridge.flows if f.valid and f.reason.startswith("landed")]
+    t_landed = [t for t, _ in landed]
+    assert any(t < 1.0 for t in t_landed) and any(1.2 < t < 2.0 for t in t_landed)  # disarmed and spooling up
+    assert not any(t > 2.05 for t in t_landed)  # lift-off thrust latched it off
+    assert all(f.distance_m == 0.06 for _, f in landed)

@@ -226,6 +226,7 @@ class _Lockstep(threading.Thread):
         self.t_s = 0.0
         self.wall_s = 0.0
         self.armed = False
+        self.on_feet = True
         self._rows: list = []
         self.lock = threading.Lock()
 
@@ -236,7 +237,10 @@ class _Lockstep(threading.Thread):
         try:
             while not self.stop_event.is_set():
                 step = self.sim.step(motors)
-                if step.radar is not None and not self.armed and self.landed_range_m:
+                # on its feet: disarmed, or armed with motors that have not yet been able to lift
+                # it (latched off at the first lift-off thrust, until the next disarm)
+                self.on_feet = not self.armed or (self.on_feet and self._below_lift_off(motors))
+                if step.radar is not None and self.landed_range_m and self.on_feet:
                     step = self._landed_flow(step)
                 self.bridge.send_step(step)
                 cmd = self.bridge.receive_actuators()
@@ -256,15 +260,26 @@ class _Lockstep(threading.Thread):
         finally:
             self.wall_s = time.monotonic() - t0
 
+    def _below_lift_off(self, motors: np.ndarray) -> bool:
+        """PX4's motor commands cannot lift the vehicle: their steady thrust, ``sum kT (u omega_max)^2``,
+        is below 95 % of its weight, ``mean(u^2) < 0.95 u_hover^2`` (the airframe's hover throttle,
+        what PX4's land detector compares against too). Armed but spooling up on the ground,
+        the vehicle is still on its feet."""
+        u_hover = float(self.sim.vehicle.params.hover_throttle)
+        return bool(np.mean(np.square(motors)) < 0.95 * u_hover**2)
+
     def _landed_flow(self, step):
-        """While PX4 reports disarmed the vehicle stands on its feet and the down radar's floor
+        """While PX4 reports disarmed, or armed with motor commands that have not yet been able to
+        lift the vehicle (`_below_lift_off`), it stands on its feet and the down radar's floor
         echo is inside its minimum range: the range is invalid, so the flow conversion has no
         distance. Then use the landed sensor height ``landed_range_m`` (ekf2's own ground
         assumption, ``EKF2_MIN_RNG``); ekf2 needs that landed flow for the local position
         OFFBOARD arms on. Where the radar has no velocity either (the emulated front radar sees
-        too few points from its landed height in the lab), a disarmed multicopter on its feet is
+        too few points from its landed height in the lab), a multicopter on its feet is
         at rest: the velocity is zero (a zero-velocity update) and the flow is the gyro's alone.
-        Never used once armed."""
+        Never used once the motors can lift it: without it, ekf2 dead-reckoned from arming to the
+        first valid range in the climb (2.4 s in one PX4 lateral_pass), and the first flow after
+        that gap pulled its yaw by 9 deg, which PX4 then flew as a 10-14 deg heading error."""
         from dataclasses import replace
 
         from uavsar.flow import flow_angles_rad, radar_to_body_velocity
@@ -283,7 +298,7 @@ class _Lockstep(threading.Thread):
                                             omega_B_rad_s=gyro / fl.integration_time_s, p_BR_B_m=mount.p_BR_B)
             how = "radar velocity"
         else:
-            v_B, how = np.zeros(3), "zero velocity (disarmed, at rest)"
+            v_B, how = np.zeros(3), "zero velocity (on its feet, at rest)"
         d = float(self.landed_range_m)
         ix, iy = flow_angles_rad(v_B, d, gyro, fl.integration_time_s)
         self.landed_flow_frames += 1

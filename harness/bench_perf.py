@@ -71,7 +71,7 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
     except Exception as exc:  # a missing checkpoint is reported, not fatal for the timing
         unet, unet_note = None, f"U-Net not run: {exc}"
     stages = {k: 0.0 for k in ("physics_and_sensors", "emulate", "altimeter", "pointcloud", "ego_velocity",
-                               "autopilot", "synthetic_array", "unet")}
+                               "down_velocity", "autopilot", "synthetic_array", "unet")}
     frames, windows, accepted = 0, 0, 0
     recent: list = []
     yaw = float(ap.odometry().euler_rad[2])
@@ -89,7 +89,8 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
             if out.radar is not None:
                 pm = out.radar.process_ms
                 for key, stage in (("emulate_ms", "emulate"), ("altimeter_ms", "altimeter"),
-                                   ("pointcloud_ms", "pointcloud"), ("ego_velocity_ms", "ego_velocity")):
+                                   ("pointcloud_ms", "pointcloud"), ("ego_velocity_ms", "ego_velocity"),
+                                   ("down_velocity_ms", "down_velocity")):
                     stages[stage] += pm.get(key, 0.0) / 1e3
                     radar_ms += pm.get(key, 0.0)
             stages["physics_and_sensors"] += max(dt_step - radar_ms / 1e3, 0.0)

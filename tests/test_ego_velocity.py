@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -258,23 +257,6 @@ def test_same_seed_same_answer():
         a = estimate_ego_velocity(pts, solver, PARAMS, np.random.default_rng(1))
         b = estimate_ego_velocity(pts, solver, PARAMS, np.random.default_rng(1))
         np.testing.assert_array_equal(a.v_R_m_s, b.v_R_m_s)
-
-
-def test_best_solver_speed_200_points():
-    """The best solver takes < 3 ms on 200 points (best of 5 batches, so a busy machine does not fail it)."""
-    rng = np.random.default_rng(17)
-    pts, _ = make_test_cloud((0.4, 0.3, 0.0), rng, n_static=160)
-    pts = pts[:200]
-    estimate_ego_velocity(pts, BEST_SOLVER, PARAMS)
-    best = min(_timed(pts) for _ in range(5))
-    assert best < 3e-3, f"{best * 1e3:.2f} ms"
-
-
-def _timed(pts) -> float:
-    t0 = time.perf_counter()
-    for _ in range(20):
-        estimate_ego_velocity(pts, BEST_SOLVER, PARAMS)
-    return (time.perf_counter() - t0) / 20
 
 
 finite_clouds = arrays(

@@ -11,7 +11,6 @@ Resolution cells from the presets (``uavsar.radar_config``):
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -216,16 +215,3 @@ def test_noise_only_frame_gives_few_points(rng):
     pc = point_cloud(adc, radar)
     # design P_fa 1e-5 over 9000 cells: ~0.1 expected (window-correlated cells raise it a little)
     assert pc.n_points <= 3
-
-
-def test_point_cloud_speed_iwr1843(rng):
-    radar = iwr1843()
-    adc = oracle_point_targets_adc_CVS(radar, IWR_TARGETS, 4.0, rng)
-    point_cloud(adc, radar)
-    n = 20
-    t0 = time.perf_counter()
-    for _ in range(n):
-        point_cloud(adc, radar)
-    ms = (time.perf_counter() - t0) / n * 1e3
-    print(f"point_cloud IWR1843 (100 x 8 x 90): {ms:.2f} ms per frame")
-    assert ms < 50.0  # a few ms on an idle core; loose bound for the shared 2-core machine

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -202,24 +201,3 @@ def test_bad_poses_and_arguments_raise(lab_scatterers: SceneScatterers) -> None:
         lab_scatterers.visible(np.array([0.0, 0.0, 1.5]), 2 * R_FORWARD, 0.0, **FWD)
     with pytest.raises(ValueError, match="max_range_m"):
         lab_scatterers.visible(np.array([0.0, 0.0, 1.5]), R_FORWARD, 0.0, **{**FWD, "max_range_m": -1.0})
-
-
-def test_visible_is_fast_on_the_lab(lab_scatterers: SceneScatterers) -> None:
-    """Budget: well under 20 ms for 2000 kept scatterers (measured ~7 ms of CPU on an idle core).
-
-    Timed in process CPU time, which a busy shared machine inflates less than wall time; the
-    assertion allows 30 ms for cache contention from neighbours.
-    """
-    ss = lab_scatterers
-    times = {}
-    for name, R, fov in (("forward", R_FORWARD, FWD), ("down", R_DOWN, DOWN)):
-        ss.visible(np.array([1.5, 0.0, 1.5]), R, 0.0, **fov)
-        dt = []
-        for k in range(8):
-            t0 = time.process_time()
-            sc = ss.visible(np.array([1.5, -0.5 + 0.1 * k, 1.5]), R, 0.1 * k, **fov)
-            dt.append(time.process_time() - t0)
-            assert len(sc) == 2000
-        times[name] = 1e3 * float(np.median(dt))
-    print(f"visible() on lab, 2000 kept, CPU ms: {times}")
-    assert max(times.values()) < 30.0

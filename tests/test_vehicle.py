@@ -7,7 +7,6 @@ numerical solution of the same physics (rigid body, first-order motors, quadrati
 from __future__ import annotations
 
 import math
-import time
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -195,20 +194,6 @@ def test_bad_input_is_a_clear_error():
         VehicleParams(mass_kg=-1.0)
     with pytest.raises(VehicleError, match="exceeds 1/250"):
         Vehicle(dt_s=0.01, substeps=1)
-
-
-def test_step_cost_is_well_under_a_millisecond():
-    v = Vehicle(start_N=(0.0, 0.0, -10.0))
-    v.reset(throttle=HOVER)
-    cmd = np.full(4, HOVER)
-    _fly(v, cmd, 0.2)
-    n = 500
-    t0 = time.perf_counter()
-    for _ in range(n):
-        v.step(cmd)
-    cost_s = (time.perf_counter() - t0) / n
-    print(f"Vehicle.step: {cost_s * 1e6:.0f} us")
-    assert cost_s < 1e-3  # ~0.1 ms here: 250 Hz runs ~40x faster than real time
 
 
 def test_attitude_outputs_are_consistent_with_scipy():

@@ -245,7 +245,12 @@ class _FrameResult:
     v_est: dict = field(default_factory=dict)  # solver -> (v (3,), valid)
 
 
-def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.random.SeedSequence, keep: dict | None):
+FUSED_KEY = "fused_front_down"
+"""The best front solver fused with the down radar's `mlesac_wls_3d` (`uavsar.velocity_fusion`)."""
+
+
+def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.random.SeedSequence, keep: dict | None,
+                        fuse_with: EgoSolver | None = None):
     from radar_emulator.adc import Impairments
     from radar_emulator.emulator import RadarEmulator
     from radar_emulator.onchip import PointCloudParams, point_cloud
@@ -260,6 +265,7 @@ def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.
     tracker = AltitudeTracker(down, AltimeterParams())
     pc_params = PointCloudParams(peak_grouping=False)
     ego_params = EgoVelocityParams(doppler_resolution_m_s=front.velocity_resolution_m_s)
+    down_params = EgoVelocityParams(doppler_resolution_m_s=down.velocity_resolution_m_s)
     n_alt = AltimeterParams().n_chirps
     out = []
     for k in range(traj.n_frames):
@@ -275,9 +281,21 @@ def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.
         res = _FrameResult(traj.name, traj.kind.value, traj.scene, float(p_d[0, 2] - scene.floor.z_m),
                            alt.range_m, alt.range_fft_m, bool(alt.valid), v_true)
         h_front = _front_height(alt)
+        ests = {}
         for s in solvers:
-            e = estimate_ego_velocity(det, s, ego_params, rng_solve, radar_height_m=h_front)
-            res.v_est[s.value] = (e.v_R_m_s, bool(e.valid))
+            ests[s] = estimate_ego_velocity(det, s, ego_params, rng_solve, radar_height_m=h_front)
+            res.v_est[s.value] = (ests[s].v_R_m_s, bool(ests[s].valid))
+        if fuse_with is not None and fd.adc_CVS is not None:
+            # the down radar's own ego-velocity (its floor returns), fused with the front's
+            from uavsar.velocity_fusion import MountedEstimate, fuse_velocities
+
+            e_down = estimate_ego_velocity(point_cloud(fd.adc_CVS, down, pc_params).detections_N5,
+                                           EgoSolver.MLESAC_WLS_3D, down_params, rng_solve)
+            omega_B = np.array([0.0, 0.0, -traj.yaw_rate_rad_s])  # level, yaw about world up = -body z (FRD)
+            fused = fuse_velocities([MountedEstimate(ests[fuse_with], MOUNT_FORWARD.R_BR, MOUNT_FORWARD.p_BR_B, "front"),
+                                     MountedEstimate(e_down, MOUNT_DOWN.R_BR, MOUNT_DOWN.p_BR_B, "down")],
+                                    omega_B, out_R_BR=MOUNT_FORWARD.R_BR, out_p_BR_B_m=MOUNT_FORWARD.p_BR_B)
+            res.v_est[FUSED_KEY] = (fused.v_R_m_s, bool(fused.valid))
         out.append(res)
         if keep is not None:  # a frame pair for the timing: the first lateral pass, else the first frame
             if "lateral" not in keep and traj.kind is TrajectoryKind.LATERAL:
@@ -313,11 +331,12 @@ def _summary(rows: list[_FrameResult], solvers, paper: EgoSolver, best: EgoSolve
         "altitude_bias_m_zoom": nanmean(s_zoom),
         "altitude_valid_fraction": len(alt) / max(len(rows), 1),
     }
-    for s in solvers:
-        ok = [r for r in rows if r.v_est[s.value][1]]
-        err = [float(np.linalg.norm(r.v_est[s.value][0][:2] - r.v_truth_R[:2])) for r in ok]
-        out[f"velocity_mae_m_s_{s.value}"] = nanmean(err)
-        out[f"velocity_valid_fraction_{s.value}"] = len(ok) / max(len(rows), 1)
+    names = [s.value for s in solvers] + ([FUSED_KEY] if rows and all(FUSED_KEY in r.v_est for r in rows) else [])
+    for name in names:
+        ok = [r for r in rows if r.v_est[name][1]]
+        err = [float(np.linalg.norm(r.v_est[name][0][:2] - r.v_truth_R[:2])) for r in ok]
+        out[f"velocity_mae_m_s_{name}"] = nanmean(err)
+        out[f"velocity_valid_fraction_{name}"] = len(ok) / max(len(rows), 1)
     out["velocity_mae_m_s_ransac"] = out[f"velocity_mae_m_s_{paper.value}"]
     out["velocity_mae_m_s_best"] = out[f"velocity_mae_m_s_{best.value}"]
     both = [r for r in rows if r.alt_valid and r.v_est[best.value][1]]
@@ -349,6 +368,7 @@ def bench_odometry(
     progress: bool = True,
     timing_repeats: int = 30,
     trajectories: list[Trajectory] | None = None,
+    fuse_down: bool = True,
 ) -> dict:
     """Run the odometry benchmark; returns the JSON-ready result (targets and whether they are met).
 
@@ -363,6 +383,9 @@ def bench_odometry(
     progress : show a rich progress bar on stderr.
     timing_repeats : repeats of the frame timing.
     trajectories : run these instead of the default set (``n_trajectories`` still truncates).
+    fuse_down : also score the best solver fused with the down radar's ego-velocity
+        (``velocity_mae_m_s_fused_front_down``; not a candidate for ``best_solver``, which stays a
+        front-radar solver timed by ``frame_ms``).
     """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -403,7 +426,7 @@ def bench_odometry(
         task = bar.add_task("trajectories", total=len(order))
         for traj, s in zip(order, run_ss):
             bar.update(task, description=traj.name)
-            rows += _emulate_trajectory(traj, scenes, (front, down), solvers, s, keep)
+            rows += _emulate_trajectory(traj, scenes, (front, down), solvers, s, keep, fuse_with=best if fuse_down else None)
             bar.advance(task)
     t_emul = time.perf_counter() - t_wall
 

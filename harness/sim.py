@@ -362,11 +362,11 @@ class _RadarPipeline:
                 prior = self._last_v if (self._last_v is not None and t_mid - self._last_v_t <= 0.5) else None
                 vel = estimate_ego_velocity(pts, cfg.ego_solver, self.ego_params, self.rng_est, radar_height_m=h_front,
                                             prior_v_R_m_s=prior)
+                timings["ego_velocity_ms"] = (time.perf_counter() - t) * 1e3
                 if cfg.down_velocity and df.adc_CVS is not None:
                     vel = self._fuse_down(vel, df.adc_CVS, t0, timings)
                 if vel.valid:
                     self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
-                timings["ego_velocity_ms"] = (time.perf_counter() - t) * 1e3
                 front_adc = ff.adc_CVS if cfg.keep_front_adc else None
             else:
                 from uavsar.ego_velocity import EgoReason, _invalid

@@ -124,3 +124,18 @@ def test_range_measurement_semantics():
     assert not bad.valid and bad.quality == 0 and np.isnan(bad.distance_m) and bad.reason
     out = range_measurement(make_test_altitude(3.0), max_distance_m=2.5)
     assert not out.valid and out.quality == 0
+
+
+def test_mean_rate_over_a_window_is_the_held_rates_average_and_keeps_the_interval():
+    """Zero-order hold: 0.1 rad/s about x until t = 0.5 s, then 0.3 rad/s; the mean over
+    [0.4, 0.6] is 0.2 exactly, and asking for it does not close the flow interval."""
+    integ = FlowIntegrator()
+    t = np.arange(0.0, 1.0, 0.004)
+    w = np.zeros((t.size, 3))
+    w[:, 0] = np.where(t < 0.5, 0.1, 0.3)
+    integ.add_gyro(t, w)
+    np.testing.assert_allclose(integ.mean_rate(0.4, 0.6), [0.2, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(integ.mean_rate(0.1, 0.3), [0.1, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(integ.mean_rate(0.7, 0.7), w[-1])  # an empty window: the held rate
+    integral, T = integ._integrate(1.0)
+    assert T == pytest.approx(1.0) and integral[0] == pytest.approx(0.1 * 0.5 + 0.3 * 0.5, abs=1e-9)

@@ -139,18 +139,19 @@ class FlowIntegrator:
 
     def mean_rate(self, t_a_s: float, t_b_s: float) -> np.ndarray:
         """Mean body rate over ``[t_a_s, t_b_s]`` from the buffered samples (zero-order hold),
-        without closing the interval [rad/s]; the held rate where no sample falls inside."""
+        without closing the interval [rad/s]; for an empty window, the rate holding at ``t_a_s``."""
         t = np.concatenate(self._t_buf) if self._t_buf else np.zeros(0)
         w = np.concatenate(self._w_buf) if self._w_buf else np.zeros((0, 3))
-        if not t.size or not t_b_s > t_a_s:
-            return self._w_hold.copy()
         order = np.argsort(t, kind="stable")
         t, w = t[order], w[order]
         # the rate holding at t_a: the last sample at or before it (or the held one)
         i0 = int(np.searchsorted(t, t_a_s, side="right")) - 1
+        w_a = w[i0] if i0 >= 0 else self._w_hold
+        if not t_b_s > t_a_s:
+            return w_a.copy()
         inside = (t > t_a_s) & (t < t_b_s)
         knots = np.concatenate(([t_a_s], t[inside], [t_b_s]))
-        rates = np.vstack([(w[i0] if i0 >= 0 else self._w_hold)[None, :], w[inside]])
+        rates = np.vstack([w_a[None, :], w[inside]])
         return (np.diff(knots)[:, None] * rates).sum(axis=0) / (t_b_s - t_a_s)
 
     def _integrate(self, t_end_s: float) -> tuple[np.ndarray, float]:

@@ -90,7 +90,13 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
         pos = np.vstack([pos, local @ R_WR[0].T + p_R[0]])
         amp = np.concatenate([amp, np.full(k, np.median(amp) if len(amp) else 0.1)])
     pts = PointScatterers(pos[:n_scatterers], amp[:n_scatterers], None, rng.uniform(0, 2 * np.pi, n_scatterers))
+    # the frame's largest product alone (3 real (800 x 2000) @ (2000 x 90) float32 matmuls): how fast
+    # this host's core is right now; the same code has measured 24 and 32 ms here with this figure
+    # at 7.6 and 10.0 ms
+    P = np.ones((3, front.adc_shape[0] * front.adc_shape[1], n_scatterers), np.float32)
+    B = np.ones((3, n_scatterers, front.adc_shape[2]), np.float32)
     with one_core():
+        t_gemm = time_ms(lambda: np.matmul(P, B), repeats)
         t_front = time_ms(lambda: synthesize_adc(front, pose_f, 0.0, pts, rng), repeats)
         t_front_vis = time_ms(lambda: emu_f.frame(pose_f, 0.0), repeats)
         t_down = time_ms(lambda: emu_d.frame(pose_d, 0.0), repeats)
@@ -100,6 +106,8 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
         "front_frame_ms_p90": t_front["p90"],
         "front_frame_cpu_ms": t_front["cpu_median"],
         "front_frame_with_visibility_ms": t_front_vis["median"],
+        "host_sgemm_ms": t_gemm["median"],
+        "front_frame_to_sgemm_ratio": t_front["median"] / t_gemm["median"],
         "down_frame_ms": t_down["median"],
         "down_scatterers": int(emu_d.frame(pose_d, 0.0).n_scatterers),
         "frame_period_ms": period_ms,

@@ -15,3 +15,19 @@ def test_bench_output_json_and_flattened_lines(capsys):
     emit_bench(result, False)
     lines = capsys.readouterr().out.splitlines()
     assert lines == ["front_frame_ms = 23.5", "nan_figure = null", "by_kind.hover.mae = 0.002", "shape = [100, 8, 90]"]
+
+
+def test_bench_emulator_prints_the_issue_s_figures():
+    """`uavsar bench emulator --json` (2 repeats here): one JSON object with the frame times, the
+    frame period, the ratio of the two, the scatterer count and the host's own sgemm time."""
+    from typer.testing import CliRunner
+
+    from harness.cli import app
+
+    res = CliRunner().invoke(app, ["bench", "emulator", "--json", "--repeats", "2", "--scatterers", "500"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    for key in ("front_frame_ms", "down_frame_ms", "frame_period_ms", "front_frame_to_period_ratio", "host_sgemm_ms"):
+        assert out[key] > 0, key
+    assert out["scatterers"] == 500 and out["front_adc_shape"] == [100, 8, 90] and out["frame_period_ms"] == 100.0
+    assert abs(out["front_frame_to_period_ratio"] - out["front_frame_ms"] / out["frame_period_ms"]) < 1e-9

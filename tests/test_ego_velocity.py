@@ -220,6 +220,24 @@ def test_hover_branch_claims_no_rest_where_the_points_do_not_look(solver):
         assert abs(est.v_R_m_s[1] - v[1]) < 3.0 * sy + 1e-9, (est.v_R_m_s, sy, est.solver)
 
 
+@pytest.mark.parametrize("solver", [EgoSolver.MLESAC_WLS_2D, EgoSolver.MLESAC_WLS_GROUND])
+def test_hover_with_a_large_walker_in_view_is_still_a_hover(solver):
+    """At hover, 100 static detections spread over the scene and a person walking across the view
+    as one compact cluster of 60 detections (1.2 m/s sideways, 3 m ahead): 62 % of the detections
+    are near zero Doppler, under the 70 % of the hover test, but the walker is one object. The
+    estimate must stay within a quarter bin of rest (it once fitted the walker, ~0.3 m/s)."""
+    rng = np.random.default_rng(22)
+    for _ in range(10):
+        pts, _ = make_test_cloud((0.0, 0.0, 0.0), rng, n_static=100, person=False, n_ghosts=0, spurious_fraction=0.0)
+        c = np.array([3.0, 0.4, 0.0])
+        pp = c + rng.normal(0.0, [0.1, 0.1, 0.3], (60, 3))
+        up = pp / np.linalg.norm(pp, axis=1, keepdims=True)
+        d = np.round(-(up @ -np.array([0.0, 1.2, 0.0])) / RES_M_S) * RES_M_S  # its Doppler at a resting radar
+        pts = np.vstack([pts, np.column_stack([pp, d, np.full(60, 20.0)])])
+        est = estimate_ego_velocity(pts, solver, PARAMS, rng, radar_height_m=1.5)
+        assert est.valid and np.linalg.norm(est.v_R_m_s[:2]) < RES_M_S / 4, (est.v_R_m_s, est.solver, est.zero_velocity)
+
+
 def test_bad_input_flagged_with_reason():
     rng = np.random.default_rng(15)
     good, _ = make_test_cloud((0.5, 0.0, 0.0), rng)

@@ -107,6 +107,9 @@ class EgoVelocityParams:
     doppler_resolution_m_s: float = 0.03
     zero_velocity_fraction: float = 0.7
     zero_velocity_k: float = 1.0
+    object_cell_m: float = 0.5
+    """Grid cell [m] that groups detections into objects for the hover test (a person is about
+    0.5 m across; at 3 m the IWR1843's azimuth resolution is ~0.4 m)."""
     min_range_m: float = 0.05
     ransac_max_trials: int = 100
     n_hypotheses: int = 64
@@ -137,7 +140,7 @@ class EgoVelocityParams:
         for name in ("residual_threshold_m_s", "doppler_resolution_m_s", "mlesac_sigma_m_s",
                      "mlesac_threshold_m_s", "max_condition", "mlesac_outlier_span_m_s", "planar_vz_var_m2_s2",
                      "max_speed_m_s", "max_sigma_m_s", "ambiguity_separation_m_s", "ambiguity_support_ratio",
-                     "ground_vz_test_p"):
+                     "ground_vz_test_p", "object_cell_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
@@ -204,6 +207,8 @@ class PreparedCloud:
     y_N: np.ndarray
     rows_N: np.ndarray
     n_input: int
+    p_N3: np.ndarray | None = None
+    """Positions [m] (radar frame), for the object weights of the hover test."""
 
 
 def prepare_points(points: np.ndarray, params: EgoVelocityParams) -> PreparedCloud | tuple[EgoReason, str, int]:
@@ -231,7 +236,7 @@ def prepare_points(points: np.ndarray, params: EgoVelocityParams) -> PreparedClo
         return EgoReason.TOO_FEW_POINTS, (
             f"{rows.size} distinct finite points beyond {params.min_range_m} m (of {n}); need {params.min_points}"), n
     u = pts[rows, :3] / r[rows, None]
-    return PreparedCloud(u, -pts[rows, 3], rows, n)
+    return PreparedCloud(u, -pts[rows, 3], rows, n, pts[rows, :3])
 
 
 def _lstsq(H: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -386,6 +391,13 @@ def _quality(inlier_ratio: float, cov_33: np.ndarray) -> float:
     return float(np.clip(inlier_ratio * np.exp(-s / 0.05), 0.0, 1.0))
 
 
+def _object_weights(p_N3: np.ndarray, cell_m: float) -> np.ndarray:
+    """``1 / n`` for each detection, ``n`` the detections in its ``cell_m`` grid cell (x, y, z)."""
+    cells = np.floor(p_N3 / cell_m).astype(np.int64)
+    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    return 1.0 / counts[inverse.reshape(-1)]
+
+
 def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams, solver: str) -> VelocityEstimate | None:
     """Hover: most ``|d|`` within ``k`` Doppler bins -> the least-squares fit of those points
     (sub-bin, near 0), covariance ``(res/2)^2 (H^T H)^-1``.
@@ -400,6 +412,14 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     res = params.doppler_resolution_m_s
     near = np.abs(cloud.y_N) <= params.zero_velocity_k * res
     frac = float(near.mean())
+    if frac < params.zero_velocity_fraction and cloud.p_N3 is not None:
+        # counted by object, not by detection: a person walking through the view is one compact
+        # cluster of 15-60 detections, the static scene is spread over many cells; without this a
+        # walker outnumbered the near-zero points, the consensus fit took over and, with the
+        # lateral axis poorly observed near the boresight, fitted 0.3 m/s of sideways velocity
+        # to the walker plus the static points at hover (PX4 hold, docs/px4.md)
+        w = _object_weights(cloud.p_N3, params.object_cell_m)
+        frac = max(frac, float(np.sum(w[near]) / np.sum(w)))
     if frac < params.zero_velocity_fraction or near.sum() < params.min_inliers:
         return None
     H = cloud.u_N3[near][:, :2] if planar else cloud.u_N3[near]

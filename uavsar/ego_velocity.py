@@ -270,6 +270,11 @@ def ransac_lsq(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     return np.asarray(model.estimator_.coef_, float).ravel(), inl, np.ones(H.shape[0])
 
 
+def _cauchy_weights(r: np.ndarray, inl: np.ndarray, params: EgoVelocityParams) -> np.ndarray:
+    """IRLS weights ``1 / (1 + (r / sigma)^2)`` on the inliers, 0 elsewhere."""
+    return np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
+
+
 def _mlesac_nll(r_MN: np.ndarray, params: EgoVelocityParams, gamma: float = 0.5) -> np.ndarray:
     """MLESAC cost per hypothesis: ``-sum log(gamma N(r; 0, s^2) + (1 - gamma) / span)``."""
     s = params.mlesac_sigma_m_s
@@ -327,11 +332,11 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
         if inl.sum() < k:
             raise NoConsensus(f"refined model has {int(inl.sum())} inliers")
         r = H @ v - y
-        w = np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
+        w = _cauchy_weights(r, inl, params)
         v = _lstsq(H[inl], y[inl], w[inl])
         inl = np.abs(H @ v - y) < thr
     r = H @ v - y
-    w = np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
+    w = _cauchy_weights(r, inl, params)
     return v, inl, w
 
 
@@ -474,11 +479,11 @@ def _ground_fit(H_all: np.ndarray, owner: np.ndarray, y: np.ndarray, params: Ego
         inl = np.abs(r) < params.mlesac_threshold_m_s
         if inl.sum() < 3:
             raise NoConsensus(f"ground fit has {int(inl.sum())} inliers")
-        w = np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
+        w = _cauchy_weights(r, inl, params)
         v_k = _lstsq(H[inl], y[inl], w[inl])
     r = H @ v_k - y
     inl = np.abs(r) < params.mlesac_threshold_m_s
-    w = np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
+    w = _cauchy_weights(r, inl, params)
     return H, v_k, inl, w, float(np.sum(np.minimum(r**2, params.mlesac_threshold_m_s**2)))
 
 
@@ -533,7 +538,7 @@ def estimate_ego_velocity(
     try:
         with np.errstate(all="ignore"):
             if spec.ground:
-                rng_N = np.linalg.norm(np.asarray(points, float)[cloud.rows_N, :3], axis=1)
+                rng_N = np.linalg.norm(cloud.p_N3, axis=1)
                 H_all, owner = ground_rows(cloud.u_N3, rng_N, float(radar_height_m))
                 # the 3-unknown floor model has a free level/floor choice per detection and fits
                 # noise with it (v_z of several cm/s in level flight, leaking into v_x, v_y); it is

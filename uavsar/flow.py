@@ -140,10 +140,7 @@ class FlowIntegrator:
     def mean_rate(self, t_a_s: float, t_b_s: float) -> np.ndarray:
         """Mean body rate over ``[t_a_s, t_b_s]`` from the buffered samples (zero-order hold),
         without closing the interval [rad/s]; for an empty window, the rate holding at ``t_a_s``."""
-        t = np.concatenate(self._t_buf) if self._t_buf else np.zeros(0)
-        w = np.concatenate(self._w_buf) if self._w_buf else np.zeros((0, 3))
-        order = np.argsort(t, kind="stable")
-        t, w = t[order], w[order]
+        t, w = self._buffered()
         # the rate holding at t_a: the last sample at or before it (or the held one)
         i0 = int(np.searchsorted(t, t_a_s, side="right")) - 1
         w_a = w[i0] if i0 >= 0 else self._w_hold
@@ -154,11 +151,15 @@ class FlowIntegrator:
         rates = np.vstack([w_a[None, :], w[inside]])
         return (np.diff(knots)[:, None] * rates).sum(axis=0) / (t_b_s - t_a_s)
 
-    def _integrate(self, t_end_s: float) -> tuple[np.ndarray, float]:
+    def _buffered(self) -> tuple[np.ndarray, np.ndarray]:
+        """The buffered gyro samples, time-sorted: ``t`` (T,), rates (T, 3)."""
         t = np.concatenate(self._t_buf) if self._t_buf else np.zeros(0)
         w = np.concatenate(self._w_buf) if self._w_buf else np.zeros((0, 3))
         order = np.argsort(t, kind="stable")
-        t, w = t[order], w[order]
+        return t[order], w[order]
+
+    def _integrate(self, t_end_s: float) -> tuple[np.ndarray, float]:
+        t, w = self._buffered()
         now = t <= t_end_s
         t_in, w_in = t[now], w[now]
         t0 = self._t_start if self._t_start is not None else t_end_s

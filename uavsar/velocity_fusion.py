@@ -74,16 +74,18 @@ def fuse_velocities(
         raise ValueError(f"body rate must be finite, got {omega}")
     R_out = np.asarray(out_R_BR, float)
     p_out = np.asarray(out_p_BR_B_m, float)
-    used = [m for m in parts if _usable(m)]
+    used = [(m.name or f"radar{i}", m) for i, m in enumerate(parts) if _usable(m)]
     if not used:
         return parts[0].estimate
-    v_list, info_list = [], []
-    for m in used:
+    v_list, cov_list, info_list = [], [], []
+    for _, m in used:
         R = np.asarray(m.R_BR, float)
         v_B = R @ np.asarray(m.estimate.v_R_m_s, float) - np.cross(omega, np.asarray(m.p_BR_B_m, float))
         C_B = R @ np.asarray(m.estimate.covariance, float) @ R.T
+        C_B = 0.5 * (C_B + C_B.T)
         v_list.append(v_B)
-        info_list.append(np.linalg.pinv(0.5 * (C_B + C_B.T), hermitian=True))
+        cov_list.append(C_B)
+        info_list.append(np.linalg.pinv(C_B, hermitian=True))
     info = np.sum(info_list, axis=0)
     cov_B = np.linalg.pinv(info, hermitian=True)
     v_B = cov_B @ np.sum([I @ v for I, v in zip(info_list, v_list)], axis=0)
@@ -95,22 +97,21 @@ def fuse_velocities(
         cov_B = cov_B * inflation
     v_out = R_out.T @ (v_B + np.cross(omega, p_out))
     cov_out = R_out.T @ cov_B @ R_out
-    first = parts[0].estimate
-    ratio = float(np.mean([m.estimate.inlier_ratio for m in used]))
-    names = [m.name or f"radar{i}" for i, m in enumerate(parts) if _usable(m)]
+    ratio = float(np.mean([m.estimate.inlier_ratio for _, m in used]))
+    names = [n for n, _ in used]
     return replace(
-        first if _usable(parts[0]) else used[0].estimate,
+        used[0][1].estimate,  # parts[0]'s own where it is usable
         v_R_m_s=v_out,
         covariance=cov_out,
-        inliers=first.inliers,
+        inliers=parts[0].estimate.inliers,
         quality=_quality(ratio, cov_out),
         valid=True,
         reason="",
-        n_inliers=int(sum(m.estimate.n_inliers for m in used)),
+        n_inliers=int(sum(m.estimate.n_inliers for _, m in used)),
         inlier_ratio=ratio,
-        solver="+".join(f"{n}:{m.estimate.solver}" for n, m in zip(names, used)),
-        zero_velocity=all(m.estimate.zero_velocity for m in used),
+        solver="+".join(f"{n}:{m.estimate.solver}" for n, m in used),
+        zero_velocity=all(m.estimate.zero_velocity for _, m in used),
         extra={"sources": names, "consistency_d2": d2, "consistency_dof": dof, "inflation": inflation,
                "v_B_parts": [v.tolist() for v in v_list],
-               "sd_B_parts": [np.sqrt(np.clip(np.diag(np.linalg.pinv(I, hermitian=True)), 0, None)).tolist() for I in info_list]},
+               "sd_B_parts": [np.sqrt(np.clip(np.diag(C), 0, None)).tolist() for C in cov_list]},
     )

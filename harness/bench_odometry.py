@@ -268,6 +268,7 @@ def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.
     down_params = EgoVelocityParams(doppler_resolution_m_s=down.velocity_resolution_m_s)
     n_alt = AltimeterParams().n_chirps
     out = []
+    prior: dict = {}
     for k in range(traj.n_frames):
         t0 = traj.t_start_s + k * front.frame.frame_period_s
         fd = emu_d.frame(pose_d, t0)
@@ -283,8 +284,12 @@ def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.
         h_front = _front_height(alt)
         ests = {}
         for s in solvers:
-            ests[s] = estimate_ego_velocity(det, s, ego_params, rng_solve, radar_height_m=h_front)
+            # as in flight (harness.sim): the previous frame's valid estimate is the prior that
+            # settles an ambiguous consensus; the first frame of a trajectory has none
+            ests[s] = estimate_ego_velocity(det, s, ego_params, rng_solve, radar_height_m=h_front, prior_v_R_m_s=prior.get(s))
             res.v_est[s.value] = (ests[s].v_R_m_s, bool(ests[s].valid))
+            if ests[s].valid:
+                prior[s] = ests[s].v_R_m_s
         if fuse_with is not None and fd.adc_CVS is not None:
             # the down radar's own ego-velocity (its floor returns), fused with the front's
             from uavsar.velocity_fusion import MountedEstimate, fuse_velocities

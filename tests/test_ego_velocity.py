@@ -442,3 +442,29 @@ def test_prior_resolves_a_walker_that_outvotes_a_head_on_wall():
     params = EgoVelocityParams(doppler_resolution_m_s=0.024)
     est = estimate_ego_velocity(pts, EgoSolver.MLESAC_WLS_2D, params, np.random.default_rng(1), prior_v_R_m_s=v)
     assert est.valid and np.all(np.abs(est.v_R_m_s[:2] - v[:2]) < 0.05), est.v_R_m_s
+
+
+@pytest.mark.parametrize("solver", [EgoSolver.MLESAC_WLS_2D, EgoSolver.MLESAC_WLS_GROUND])
+def test_a_compact_walker_does_not_outvote_a_loosely_fitting_static_scene(solver):
+    """40 static detections spread over the view whose Doppler the model fits loosely (0.04 m/s
+    rms: what an azimuth-only radar's unknown elevations leave in a climb or descent), and a person
+    as one compact cluster of 40 detections whose Doppler fits a wrong motion exactly (1.2 m/s
+    sideways). Counted by detection the walker wins the MLESAC vote (the bench's descents erred by
+    1.2 m/s that way); counted by object (``object_votes``) the static scene does. No prior."""
+    rng = np.random.default_rng(7)
+    v = np.array([0.1, 0.0, 0.0])
+    v_wrong = np.array([0.1, -1.2, 0.0])
+    u = lambda p: p / np.linalg.norm(p, axis=1, keepdims=True)  # noqa: E731
+    wins = {True: 0, False: 0}
+    for _ in range(10):
+        az = np.deg2rad(rng.uniform(-50, 50, 40))
+        static = rng.uniform(1.5, 8.0, (40, 1)) * np.c_[np.cos(az), np.sin(az), np.zeros(40)]
+        walker = np.array([3.8, 1.4, 0.0]) + np.c_[rng.normal(0, 0.1, (40, 2)), np.zeros(40)]
+        d = np.r_[-(u(static) @ v) + rng.normal(0, 0.04, 40), -(u(walker) @ v_wrong)]
+        pts = np.c_[np.vstack([static, walker]), np.round(d / RES_M_S) * RES_M_S]
+        for votes in (True, False):
+            params = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, object_votes=votes)
+            est = estimate_ego_velocity(pts, solver, params, np.random.default_rng(1), radar_height_m=1.5)
+            wins[votes] += bool(est.valid and np.linalg.norm(est.v_R_m_s[:2] - v[:2]) < 0.05)
+    assert wins[True] >= 9, wins
+    assert wins[False] <= 5, wins  # the case is a real one: by detection the walker wins most draws

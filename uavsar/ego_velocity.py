@@ -108,11 +108,16 @@ class EgoVelocityParams:
     zero_velocity_fraction: float = 0.7
     zero_velocity_k: float = 1.0
     object_cell_m: float = 0.5
-    """Grid cell [m] that groups detections into objects for the hover test (a person is about
-    0.5 m across; at 3 m the IWR1843's azimuth resolution is ~0.4 m)."""
+    """Grid cell [m] that groups detections into objects for the hover test and the MLESAC vote
+    (a person is about 0.5 m across; at 3 m the IWR1843's azimuth resolution is ~0.4 m)."""
+    object_votes: bool = True
+    """MLESAC hypotheses are scored by objects (each detection weighs ``1 / n``, ``n`` the detections
+    in its ``object_cell_m`` cell), not by detections: a person walking through the view is one
+    compact cluster of 15-60 detections that, counted by detection, outvotes a static scene whose
+    returns the model fits less tightly (climbs and descents: the floor's Doppler spread)."""
     min_range_m: float = 0.05
     ransac_max_trials: int = 100
-    n_hypotheses: int = 64
+    n_hypotheses: int = 256
     mlesac_sigma_m_s: float = 0.03
     mlesac_threshold_m_s: float = 0.09
     mlesac_outlier_span_m_s: float = 10.0
@@ -275,15 +280,18 @@ def _cauchy_weights(r: np.ndarray, inl: np.ndarray, params: EgoVelocityParams) -
     return np.where(inl, 1.0 / (1.0 + (r / params.mlesac_sigma_m_s) ** 2), 0.0)
 
 
-def _mlesac_nll(r_MN: np.ndarray, params: EgoVelocityParams, gamma: float = 0.5) -> np.ndarray:
-    """MLESAC cost per hypothesis: ``-sum log(gamma N(r; 0, s^2) + (1 - gamma) / span)``."""
+def _mlesac_nll(r_MN: np.ndarray, params: EgoVelocityParams, gamma: float = 0.5,
+                w_N: np.ndarray | None = None) -> np.ndarray:
+    """MLESAC cost per hypothesis: ``-sum_i w_i log(gamma N(r_i; 0, s^2) + (1 - gamma) / span)``
+    (``w_i`` = 1 without object weights)."""
     s = params.mlesac_sigma_m_s
     g = gamma / (np.sqrt(2 * np.pi) * s) * np.exp(-0.5 * (r_MN / s) ** 2)
-    return -np.sum(np.log(g + (1 - gamma) / params.mlesac_outlier_span_m_s), axis=-1)
+    ll = np.log(g + (1 - gamma) / params.mlesac_outlier_span_m_s)
+    return -(ll.sum(axis=-1) if w_N is None else ll @ w_N)
 
 
 def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.random.Generator,
-               prior: np.ndarray | None = None):
+               prior: np.ndarray | None = None, w_obj: np.ndarray | None = None):
     """Minimal-sample MLESAC with vectorised scoring, local optimisation and Cauchy IRLS.
 
     ``M = n_hypotheses`` minimal sets of ``k`` points (``k`` = columns of ``H``) are drawn at
@@ -292,6 +300,10 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     residuals ``(M, N)`` are scored by `_mlesac_nll`. The best model's inliers
     (``|r| < mlesac_threshold_m_s``) are refitted by least squares ``n_refine`` times, then by
     IRLS with weights ``1 / (1 + (r / sigma)^2)``.
+
+    ``w_obj`` (N,) weighs each row's vote in the hypothesis score and support (see
+    `_object_weights`: a compact cluster of detections, one moving object, counts about as one
+    object, not as its many detections); the refinement fits are unweighted by it.
     """
     n, k = H.shape
     m = params.n_hypotheses
@@ -305,12 +317,12 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     A_Mkk, b_Mk = A_Mkk[good], b_Mk[good]
     v_Mk = np.linalg.solve(A_Mkk, b_Mk[..., None])[..., 0]
     r_MN = v_Mk @ H.T - y[None, :]
-    best = int(np.argmin(_mlesac_nll(r_MN, params)))
+    best = int(np.argmin(_mlesac_nll(r_MN, params, w_N=w_obj)))
     v = v_Mk[best]
     thr = params.mlesac_threshold_m_s
     # Ambiguity: a clearly different motion that explains nearly as many detections (e.g. a person
     # walking beside a wall seen head-on: the wall fits both, the walker tips the balance).
-    support = np.sum(np.abs(r_MN) < thr, axis=1)
+    support = (np.abs(r_MN) < thr) @ (np.ones(n) if w_obj is None else w_obj)
     # distinct = they disagree on the detections' Doppler (rms over all of them), not merely along a
     # direction the geometry barely observes (that is the covariance's business)
     doppler_gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
@@ -461,7 +473,7 @@ def _f_critical(p: float, dof: int) -> float:
 
 def _ground_fit(H_all: np.ndarray, owner: np.ndarray, y: np.ndarray, params: EgoVelocityParams,
                 rng: np.random.Generator, prior: np.ndarray | None, start: np.ndarray | None = None,
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+                w_obj: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """Floor-aware fit on `ground_rows` (``H_all`` may drop the v_z column).
 
     MLESAC over all rows (or start from ``start``), then alternate: each detection takes the row
@@ -470,7 +482,10 @@ def _ground_fit(H_all: np.ndarray, owner: np.ndarray, y: np.ndarray, params: Ego
     squared residuals over the detections.
     """
     y_all = y[owner]
-    v_k = np.asarray(start, float) if start is not None else mlesac_wls(H_all, y_all, params, rng, prior=prior)[0]
+    if start is not None:
+        v_k = np.asarray(start, float)
+    else:
+        v_k = mlesac_wls(H_all, y_all, params, rng, prior=prior, w_obj=None if w_obj is None else w_obj[owner])[0]
     for _ in range(params.n_refine + 3):
         r_abs = np.abs(H_all @ v_k - y_all)
         order = np.lexsort((r_abs, owner))
@@ -535,6 +550,7 @@ def estimate_ego_velocity(
     H = cloud.u_N3[:, :2] if planar else cloud.u_N3
     y = cloud.y_N
     n = H.shape[0]
+    w_obj = _object_weights(cloud.p_N3, params.object_cell_m) if params.object_votes and cloud.p_N3 is not None else None
     try:
         with np.errstate(all="ignore"):
             if spec.ground:
@@ -546,7 +562,7 @@ def estimate_ego_velocity(
                 # than the same floor-aware model with v_z = 0 (a climb or descent: floor returns
                 # the level model cannot fit)
                 prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)
-                H, v_k, inl, w, cost3 = _ground_fit(H_all, owner, y, params, rng, prior)
+                H, v_k, inl, w, cost3 = _ground_fit(H_all, owner, y, params, rng, prior, w_obj=w_obj)
                 try:  # nested: the same consensus, refitted with v_z = 0
                     fit2 = _ground_fit(H_all[:, :2], owner, y, params, rng, None, start=v_k[:2])
                 except (NoConsensus, np.linalg.LinAlgError):
@@ -560,7 +576,7 @@ def estimate_ego_velocity(
                         name = f"{key.value}:level"
             elif spec.core is mlesac_wls:
                 prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)[: H.shape[1]]
-                v_k, inl, w = spec.core(H, y, params, rng, prior=prior)
+                v_k, inl, w = spec.core(H, y, params, rng, prior=prior, w_obj=w_obj)
             else:
                 v_k, inl, w = spec.core(H, y, params, rng)
     except (NoConsensus, np.linalg.LinAlgError) as e:

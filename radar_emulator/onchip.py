@@ -363,6 +363,10 @@ class PeakGrouping(str, Enum):
     RANGE = "range"
     """Local maxima along range only: one detection per Doppler bin per range lobe (a compact
     target's 5-bin range lobe becomes one point; targets spread over Doppler keep their bins)."""
+    DOPPLER = "doppler"
+    """Local maxima along Doppler only (TI's ``peakGroupingCfg`` with only the Doppler direction
+    enabled): a return's Doppler main lobe (the Hann window spreads a tone over +/-2 bins) becomes
+    the one cell at its Doppler peak; the range bins and angles of an extended object stay."""
     RANGE_DOPPLER = "range_doppler"
     """3 x 3 local maxima: about one detection per object."""
 
@@ -375,7 +379,7 @@ def local_maxima_RD(power_RD: np.ndarray, mask_RD: np.ndarray | None = None,
     ``mask_RD`` when given).
     """
     p = np.asarray(power_RD)
-    size = (3, 3) if PeakGrouping(grouping) is PeakGrouping.RANGE_DOPPLER else (3, 1)
+    size = {PeakGrouping.RANGE_DOPPLER: (3, 3), PeakGrouping.RANGE: (3, 1), PeakGrouping.DOPPLER: (1, 3)}[PeakGrouping(grouping)]
     peak = p >= ndimage.maximum_filter(p, size=size, mode=("nearest", "wrap"))
     return peak if mask_RD is None else peak & mask_RD
 

@@ -468,3 +468,42 @@ def test_a_compact_walker_does_not_outvote_a_loosely_fitting_static_scene(solver
             wins[votes] += bool(est.valid and np.linalg.norm(est.v_R_m_s[:2] - v[:2]) < 0.05)
     assert wins[True] >= 9, wins
     assert wins[False] <= 5, wins  # the case is a real one: by detection the walker wins most draws
+
+
+def _few_objects_ahead(rng, v):
+    """A hold-like front cloud: 3-5 objects 2.5-4 m ahead within +/-17 deg, 3-5 detections each.
+    Each object's Doppler has one error (~1 bin: its peak cell's quantisation and leakage), shared
+    by its detections, which scatter a further -1..+1 bins (the Doppler main lobe's cells)."""
+    pts = []
+    for _ in range(int(rng.integers(3, 6))):
+        az, r = rng.uniform(-0.3, 0.3), rng.uniform(2.5, 4.0)
+        c = r * np.array([np.cos(az), np.sin(az), 0.0])
+        d_obj = -(c / r) @ v + rng.normal(0.0, RES_M_S)
+        for _ in range(int(rng.integers(3, 6))):
+            d = np.round((d_obj + rng.integers(-1, 2) * RES_M_S) / RES_M_S) * RES_M_S
+            pts.append([*(c + np.r_[rng.normal(0.0, 0.05, 2), 0.0]), d, 20.0])
+    return np.array(pts)
+
+
+def test_covariance_counts_objects_not_their_detections():
+    """Truth in the loop over 300 hold-like frames (few objects near the boresight, several
+    detections each sharing one Doppler error): with ``object_covariance`` the normalised errors
+    have unit spread (median z^2 within [0.2, 1.2], the chi-square(1) median is 0.45; >= 85 % within
+    2 sigma); counting every detection as independent (the old covariance) is over-confident
+    (median z^2 above 1.5: in PX4 holds it said 0.02 m/s where the lateral error was 0.1 m/s)."""
+    stats = {}
+    for oc in (True, False):
+        rng = np.random.default_rng(3)
+        z = []
+        for _ in range(300):
+            v = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.3, 0.3), 0.0])
+            params = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, object_covariance=oc)
+            est = estimate_ego_velocity(_few_objects_ahead(rng, v), EgoSolver.MLESAC_WLS_2D, params, np.random.default_rng(0))
+            if est.valid and not est.zero_velocity:
+                z.append((est.v_R_m_s[:2] - v[:2]) / np.sqrt(np.diag(est.covariance)[:2]))
+        z = np.array(z)
+        assert len(z) > 100, len(z)
+        stats[oc] = (np.median(z**2, axis=0), np.mean(np.abs(z) < 2, axis=0))
+    med, within = stats[True]
+    assert np.all((med > 0.2) & (med < 1.2)) and np.all(within >= 0.85), stats
+    assert np.all(stats[False][0] > 1.5), stats

@@ -115,6 +115,9 @@ class EgoVelocityParams:
     in its ``object_cell_m`` cell), not by detections: a person walking through the view is one
     compact cluster of 15-60 detections that, counted by detection, outvotes a static scene whose
     returns the model fits less tightly (climbs and descents: the floor's Doppler spread)."""
+    object_covariance: bool = True
+    """The covariance counts each object (``object_cell_m`` cell of inliers) as one measurement,
+    not each of its detections (see the covariance in `estimate_ego_velocity`)."""
     min_range_m: float = 0.05
     ransac_max_trials: int = 100
     n_hypotheses: int = 256
@@ -410,8 +413,11 @@ def _quality(inlier_ratio: float, cov_33: np.ndarray) -> float:
 
 def _object_weights(p_N3: np.ndarray, cell_m: float) -> np.ndarray:
     """``1 / n`` for each detection, ``n`` the detections in its ``cell_m`` grid cell (x, y, z)."""
-    cells = np.floor(p_N3 / cell_m).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    # one int64 key per cell (21 bits an axis: +/-1e6 cells, +/-500 km at 0.5 m), so the grouping is
+    # a 1-D unique (np.unique over rows is several times slower)
+    cells = np.clip(np.floor(p_N3 / cell_m), -(2**20), 2**20 - 1).astype(np.int64) + 2**20
+    key = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     return 1.0 / counts[inverse.reshape(-1)]
 
 
@@ -486,10 +492,19 @@ def _ground_fit(H_all: np.ndarray, owner: np.ndarray, y: np.ndarray, params: Ego
         v_k = np.asarray(start, float)
     else:
         v_k = mlesac_wls(H_all, y_all, params, rng, prior=prior, w_obj=None if w_obj is None else w_obj[owner])[0]
+    # `ground_rows`' layout: the n level rows first (row i is detection i's), then the floor rows
+    n = y.shape[0]
+    if not np.array_equal(owner[:n], np.arange(n)):
+        raise ValueError("_ground_fit needs ground_rows' layout: one level row per detection first")
+    H_lvl = H_all[:n]
+    H_flr = H_lvl.copy()
+    H_flr[owner[n:]] = H_all[n:]
+    has_floor = np.zeros(n, bool)
+    has_floor[owner[n:]] = True
     for _ in range(params.n_refine + 3):
-        r_abs = np.abs(H_all @ v_k - y_all)
-        order = np.lexsort((r_abs, owner))
-        H = H_all[order[np.unique(owner[order], return_index=True)[1]]]
+        # each detection takes the row that fits it better (the level one on a tie)
+        floor_better = has_floor & (np.abs(H_flr @ v_k - y) < np.abs(H_lvl @ v_k - y))
+        H = np.where(floor_better[:, None], H_flr, H_lvl)
         r = H @ v_k - y
         inl = np.abs(r) < params.mlesac_threshold_m_s
         if inl.sum() < 3:
@@ -604,7 +619,16 @@ def estimate_ego_velocity(
         return _invalid(cloud.n_input, EgoReason.LOW_R2, name, f"R^2 = {r2:.3f} < {params.min_r2}", **common)
     k = H.shape[1]
     sw = w_in / max(w_in.max(), 1e-12)
-    sigma2 = max(float(np.sum(sw * r_in**2) / max(np.sum(sw) - k, 1.0)), params.doppler_resolution_m_s**2 / 12)
+    floor2 = params.doppler_resolution_m_s**2 / 12
+    if params.object_covariance and cloud.p_N3 is not None:
+        # the detections of one object are not independent measurements: a strong return's Doppler
+        # main lobe (+/-2 bins under the Hann window) and its angle spread give several detections
+        # whose errors are one error; each 0.5 m cell of inliers carries the information of one
+        # detection, whose Doppler is good to about a bin (not the 1/sqrt(12) bin of a peak cell)
+        floor2 = params.doppler_resolution_m_s**2
+    sigma2 = max(float(np.sum(sw * r_in**2) / max(np.sum(sw) - k, 1.0)), floor2)
+    if params.object_covariance and cloud.p_N3 is not None:
+        sw = sw * _object_weights(cloud.p_N3[inl], params.object_cell_m)
     with np.errstate(all="ignore"):
         cov_kk = sigma2 * np.linalg.inv((H_in * sw[:, None]).T @ H_in)
     v = np.zeros(3)

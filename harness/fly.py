@@ -120,9 +120,11 @@ def _progress(cfg: FlyConfig):
 
 
 async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _PhysicsThread, url: str) -> tuple[list, list, str]:
+    from harness.mavsdk_calls import drain_call_executor, install_call_executor
     from missions.common import MissionContext, connect
 
     ctx = MissionContext(params=dict(cfg.mission_params), clock=lambda: sim.t_s, speed_factor=min(cfg.max_rtf, 1.0))
+    executor = install_call_executor()
     sdk, drone = await connect(url, timeout_s=30.0)
     status = "completed"
     try:
@@ -157,6 +159,7 @@ async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _P
         status = f"failed: {type(exc).__name__}: {exc}"
         log.error("mission %s: %s", cfg.mission, status)
     finally:
+        await drain_call_executor(executor)  # no MAVSDK call may be inside the library when it is destroyed
         sdk.destroy()
     return ctx.phases, ctx.setpoints, status
 

@@ -215,3 +215,28 @@ def test_noise_only_frame_gives_few_points(rng):
     pc = point_cloud(adc, radar)
     # design P_fa 1e-5 over 9000 cells: ~0.1 expected (window-correlated cells raise it a little)
     assert pc.n_points <= 3
+
+
+def test_doppler_peak_grouping_keeps_one_doppler_cell_per_range_lobe(rng):
+    """A strong target's Doppler main lobe spreads over neighbouring Doppler cells; without grouping
+    they are detections a bin off the target's Doppler, at the same range. ``PeakGrouping.DOPPLER``
+    keeps only the Doppler peak of each range bin (within half a bin of the truth), and the range
+    lobe (several range bins) stays."""
+    from radar_emulator.onchip import PeakGrouping
+
+    radar = iwr1843()
+    r0, vel = 3.0, 0.31
+    adc = oracle_point_targets_adc_CVS(radar, [(r0, np.deg2rad(10.0), 0.0, vel, 300.0)], 4.0, rng)
+    res = radar.velocity_resolution_m_s
+
+    def near(det):
+        det = det[np.abs(np.linalg.norm(det[:, :3], axis=1) - r0) < 3 * radar.chirp.range_bin_m]
+        return np.round(np.linalg.norm(det[:, :3], axis=1) / radar.chirp.range_bin_m).astype(int), det[:, 3]
+
+    bins, dop = near(point_cloud(adc, radar, PointCloudParams()).detections_N5)
+    assert np.any(np.abs(dop - vel) > 0.75 * res)  # main-lobe neighbours, without grouping
+    assert any(np.unique(dop[bins == b]).size > 1 for b in np.unique(bins))
+    bins, dop = near(point_cloud(adc, radar, PointCloudParams(peak_grouping=PeakGrouping.DOPPLER)).detections_N5)
+    assert np.unique(bins).size >= 2  # the range lobe is not grouped
+    assert all(np.unique(dop[bins == b]).size == 1 for b in np.unique(bins))
+    assert np.all(np.abs(dop - vel) <= 0.6 * res)

@@ -37,10 +37,12 @@ Every solver returns a `VelocityEstimate`; nothing raises on bad data: an empty 
 resolution about 0.03 m/s makes the fit degenerate there); it returns the least-squares fit of
 the near-zero points, not an exact zero.
 
-Covariance: :math:`\\hat\\sigma^2 (H_{in}^T W H_{in})^{-1}` with :math:`\\hat\\sigma^2` the
-weighted residual variance of the inliers, floored at the Doppler quantisation variance
-:math:`\\Delta_d^2 / 12`. Planar fits put ``planar_vz_var_m2_s2`` (a stated prior, not a
-measurement) on :math:`v_z = 0`.
+Covariance: :math:`\\hat\\sigma^2 (H_{in}^T W C H_{in})^{-1}` with :math:`\\hat\\sigma^2` the
+weighted residual variance of the inliers, floored at one Doppler bin :math:`\\Delta_d^2`, and
+:math:`C` the object weights (each 0.5 m cell of inliers counts as one measurement;
+``object_covariance``; without it :math:`C = I` and the floor is :math:`\\Delta_d^2 / 12`).
+Planar fits put ``planar_vz_var_m2_s2`` (a stated prior, not a measurement) on :math:`v_z = 0`.
+MLESAC scores its hypotheses by object too (``object_votes``).
 """
 
 from __future__ import annotations
@@ -619,15 +621,14 @@ def estimate_ego_velocity(
         return _invalid(cloud.n_input, EgoReason.LOW_R2, name, f"R^2 = {r2:.3f} < {params.min_r2}", **common)
     k = H.shape[1]
     sw = w_in / max(w_in.max(), 1e-12)
-    floor2 = params.doppler_resolution_m_s**2 / 12
-    if params.object_covariance and cloud.p_N3 is not None:
-        # the detections of one object are not independent measurements: a strong return's Doppler
-        # main lobe (+/-2 bins under the Hann window) and its angle spread give several detections
-        # whose errors are one error; each 0.5 m cell of inliers carries the information of one
-        # detection, whose Doppler is good to about a bin (not the 1/sqrt(12) bin of a peak cell)
-        floor2 = params.doppler_resolution_m_s**2
+    # by object: the detections of one object are not independent measurements: a strong return's
+    # Doppler main lobe (+/-2 bins under the Hann window) and its angle spread give several
+    # detections whose errors are one error; each 0.5 m cell of inliers carries the information of
+    # one detection, whose Doppler is good to about a bin (not the 1/sqrt(12) bin of a peak cell)
+    by_object = params.object_covariance and cloud.p_N3 is not None
+    floor2 = params.doppler_resolution_m_s**2 / (1 if by_object else 12)
     sigma2 = max(float(np.sum(sw * r_in**2) / max(np.sum(sw) - k, 1.0)), floor2)
-    if params.object_covariance and cloud.p_N3 is not None:
+    if by_object:
         sw = sw * _object_weights(cloud.p_N3[inl], params.object_cell_m)
     with np.errstate(all="ignore"):
         cov_kk = sigma2 * np.linalg.inv((H_in * sw[:, None]).T @ H_in)

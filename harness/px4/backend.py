@@ -44,6 +44,7 @@ from typing import Awaitable, Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from harness.mavsdk_calls import MAVSDK_CALL_DRAIN_S, drain_call_executor, install_call_executor
 from harness.px4.bridge import BridgeStats, FlowNoiseModel, HilBridge
 from harness.px4.discover import OFFBOARD_PORT_BASE, Px4Install, find_px4
 from harness.px4.runner import Px4RunConfig, Px4Runner
@@ -471,6 +472,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     sdk = None
     tasks: list[asyncio.Task] = []
     t_wall0 = time.monotonic()
+    executor = install_call_executor()
     try:
         bridge.listen()  # before PX4 starts, so a taken port fails first and PX4 connects at once
         if runner is not None:
@@ -491,6 +493,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
         tasks.append(asyncio.create_task(_rtf_updater(ctx, loop_thread)))
         mission_task = asyncio.create_task(mission(drone, ctx))
         watch = asyncio.create_task(_watch(loop_thread))
+        tasks += [mission_task, watch]  # awaited by tear_down, whatever ended the flight
         done, _ = await asyncio.wait({mission_task, watch}, timeout=config.wall_timeout_s,
                                      return_when=asyncio.FIRST_COMPLETED)
         for t in (mission_task, watch):
@@ -506,7 +509,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
         error = f"{type(e).__name__}: {e}"
         log.error("PX4 flight failed: %s (logs in %s)", error, run_dir)
     finally:
-        await tear_down(tasks, loop_thread, config.stall_timeout_s + 5.0, sdk, runner, bridge)
+        await tear_down(tasks, loop_thread, config.stall_timeout_s + 5.0, sdk, runner, bridge, executor=executor)
     a = np.array(odo_rows, float).reshape(-1, 11)
     est = FlightSeries(a[:, 0], a[:, 1:4], a[:, 4:7], {"q_NB_T4": a[:, 7:11]})
     result = FlightResult(
@@ -524,10 +527,12 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     return result
 
 
-async def tear_down(tasks, thread: threading.Thread, join_timeout_s: float, sdk, runner, bridge) -> None:
+async def tear_down(tasks, thread: threading.Thread, join_timeout_s: float, sdk, runner, bridge,
+                    executor=None) -> None:
     """End a lockstep run in order, whatever state it is in: cancel and await the asyncio
-    ``tasks`` (their cancellation is all they can raise now), stop and join the lockstep
-    ``thread``, destroy the MAVSDK server, stop PX4 (``runner`` may be None), close the bridge."""
+    ``tasks`` (their cancellation is all they can raise now), let the blocking MAVSDK calls still
+    running in ``executor`` return (`drain_call_executor`), stop and join the lockstep ``thread``,
+    destroy the MAVSDK server, stop PX4 (``runner`` may be None), close the bridge."""
     for t in tasks:
         t.cancel()
     for t in tasks:
@@ -535,6 +540,8 @@ async def tear_down(tasks, thread: threading.Thread, join_timeout_s: float, sdk,
             await t
         except BaseException:  # noqa: BLE001, S110 - a cancelled task's exit, nothing to keep
             pass
+    if executor is not None:
+        await drain_call_executor(executor, MAVSDK_CALL_DRAIN_S)
     thread.stop_event.set()
     if thread.is_alive():
         thread.join(timeout=join_timeout_s)
@@ -590,17 +597,19 @@ async def arm_offboard(drone, ctx, *, vehicle_s: float = 120.0):
 
     MAVSDK's ``health.is_armable`` describes the *current* mode: before OFFBOARD is active a
     GPS-denied PX4 1.15 sits in a mode that cannot arm, so it stays False while PX4 itself
-    says "Ready for takeoff". So: wait for ``is_local_position_ok``, start OFFBOARD, then send
+    says "Ready for takeoff". So: wait for a local position whose estimate has settled (at rest,
+    steady height and heading: `missions.common.wait_healthy`), start OFFBOARD, then send
     ARM about every 2 s of vehicle time until accepted (PX4 refuses until ekf2's height and
     velocity checks pass, ~10-40 s after boot). Returns the ``OffboardFlight``.
+
+    Not ``is_local_position_ok`` alone: it came before ekf2's heading was aligned to the
+    magnetometer, which still read 0 deg for a vehicle facing 90 deg; the yaw setpoint taken then
+    turned the vehicle 88 deg during the climb, and it flew its passes along the wrong axis into
+    the lab's wall (a proof flight of 2026-12-12).
     """
-    from missions.common import MissionError, OffboardFlight, first, heading_deg, ned_position, wait_until
+    from missions.common import MissionError, OffboardFlight, heading_deg, ned_position, wait_healthy
 
-    async def local_ok() -> bool:
-        h = await first(drone.telemetry.subscribe_health(), 10.0, "health")
-        return bool(h.is_local_position_ok)
-
-    await wait_until(local_ok, ctx, vehicle_s, "local position")
+    await wait_healthy(drone, ctx, vehicle_s)
     n, e, d = await ned_position(drone)
     flight = OffboardFlight(drone, ctx, await heading_deg(drone))
     await flight.start((n, e, d))

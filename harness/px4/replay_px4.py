@@ -327,6 +327,7 @@ class _ReplayLockstep(threading.Thread):
 async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
+    from harness.mavsdk_calls import install_call_executor
     from harness.px4 import backend as be
     from harness.px4.bridge import FlowNoiseModel, HilBridge
     from harness.px4.discover import OFFBOARD_PORT_BASE
@@ -352,6 +353,7 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     sdk = None
     task = None
     error: BaseException | None = None
+    executor = install_call_executor()
     try:
         bridge.listen()
         runner.start()
@@ -376,7 +378,8 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     except BaseException as e:  # noqa: BLE001 - re-raised below with what was recorded
         error = e
     finally:
-        await be.tear_down([task] if task is not None else [], thread, cfg.stall_timeout_s + 5.0, sdk, runner, bridge)
+        await be.tear_down([task] if task is not None else [], thread, cfg.stall_timeout_s + 5.0, sdk, runner, bridge,
+                           executor=executor)
     a = np.array(rows, float).reshape(-1, 11)
     off = thread.offset_s if math.isfinite(thread.offset_s) else 0.0
     keep = a[:, 0] - off >= streams.t_s[0] - 1e-9 if math.isfinite(thread.offset_s) else np.zeros(a.shape[0], bool)

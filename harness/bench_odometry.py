@@ -10,7 +10,8 @@ pose at every chirp comes from ``harness.frames.radar_pose_W`` with the default 
 frame both radars are rendered (thermal noise and int16 quantisation on), the front radar's
 on-chip point cloud gets 10 % spurious detections (uniform in the field of view, range and
 Doppler), and a person walks through each scene (the lab's own walker; the arena gets one in
-code, `arena_with_walker`).
+code, `arena_with_walker`). Within a trajectory each solver gets its previous valid estimate as
+``prior_v_R_m_s``, as in flight (`harness.sim`); a trajectory's first frame has none.
 
 Truth
 -----

@@ -373,7 +373,7 @@ class PeakGrouping(str, Enum):
 
 def local_maxima_RD(power_RD: np.ndarray, mask_RD: np.ndarray | None = None,
                     grouping: PeakGrouping = PeakGrouping.RANGE_DOPPLER) -> np.ndarray:
-    """Peak grouping: keep cells that are the maximum of their neighbourhood (3 x 3, or 3 along range).
+    """Peak grouping: keep cells that are the maximum of their neighbourhood (3 x 3, 3 along range or 3 along Doppler).
 
     Range ends are clamped, the Doppler axis wraps. Returns a boolean (R, D) mask (and-ed with
     ``mask_RD`` when given).

@@ -293,14 +293,12 @@ def _emulate_trajectory(traj: Trajectory, scenes: dict, radars, solvers, ss: np.
                 prior[s] = ests[s].v_R_m_s
         if fuse_with is not None and fd.adc_CVS is not None:
             # the down radar's own ego-velocity (its floor returns), fused with the front's
-            from uavsar.velocity_fusion import MountedEstimate, fuse_velocities
+            from uavsar.velocity_fusion import fuse_front_down
 
             e_down = estimate_ego_velocity(point_cloud(fd.adc_CVS, down, pc_params).detections_N5,
                                            EgoSolver.MLESAC_WLS_3D, down_params, rng_solve)
             omega_B = np.array([0.0, 0.0, -traj.yaw_rate_rad_s])  # level, yaw about world up = -body z (FRD)
-            fused = fuse_velocities([MountedEstimate(ests[fuse_with], MOUNT_FORWARD.R_BR, MOUNT_FORWARD.p_BR_B, "front"),
-                                     MountedEstimate(e_down, MOUNT_DOWN.R_BR, MOUNT_DOWN.p_BR_B, "down")],
-                                    omega_B, out_R_BR=MOUNT_FORWARD.R_BR, out_p_BR_B_m=MOUNT_FORWARD.p_BR_B)
+            fused = fuse_front_down(ests[fuse_with], e_down, MOUNT_FORWARD, MOUNT_DOWN, omega_B)
             res.v_est[FUSED_KEY] = (fused.v_R_m_s, bool(fused.valid))
         out.append(res)
         if keep is not None:  # a frame pair for the timing: the first lateral pass, else the first frame

@@ -278,17 +278,14 @@ class _RadarPipeline:
         has none."""
         from radar_emulator.onchip import point_cloud
         from uavsar.ego_velocity import estimate_ego_velocity
-        from uavsar.velocity_fusion import MountedEstimate, fuse_velocities
+        from uavsar.velocity_fusion import fuse_front_down
 
         cfg = self.sim.config
         t = time.perf_counter()
         pc = point_cloud(down_adc, self.down, self.pc_params)
         down_vel = estimate_ego_velocity(pc.detections_N5, cfg.down_ego_solver, self.down_ego_params, self.rng_est)
         omega = self.integrator.mean_rate(t0, t0 + self.front.chirp_loop_time_s)
-        fused = fuse_velocities(
-            [MountedEstimate(front_vel, cfg.front_mount.R_BR, cfg.front_mount.p_BR_B, "front"),
-             MountedEstimate(down_vel, cfg.down_mount.R_BR, cfg.down_mount.p_BR_B, "down")],
-            omega, out_R_BR=cfg.front_mount.R_BR, out_p_BR_B_m=cfg.front_mount.p_BR_B)
+        fused = fuse_front_down(front_vel, down_vel, cfg.front_mount, cfg.down_mount, omega)
         timings["down_velocity_ms"] = (time.perf_counter() - t) * 1e3
         return fused
 

@@ -12,7 +12,7 @@ import pytest
 
 from harness.frames import MOUNT_DOWN, MOUNT_FORWARD
 from uavsar.ego_velocity import VelocityEstimate
-from uavsar.velocity_fusion import MountedEstimate, fuse_velocities
+from uavsar.velocity_fusion import fuse_front_down, fuse_velocities
 
 # forward radar: body x good, body y poor (detections near its boresight), body z unobserved;
 # down radar: both horizontal axes and the vertical observed, body x the weaker
@@ -28,10 +28,7 @@ def _estimate(v_B, omega, mount, sd_B, rng, bias_B=(0.0, 0.0, 0.0)) -> VelocityE
 
 
 def _fuse(front, down, omega):
-    return fuse_velocities(
-        [MountedEstimate(front, MOUNT_FORWARD.R_BR, MOUNT_FORWARD.p_BR_B, "front"),
-         MountedEstimate(down, MOUNT_DOWN.R_BR, MOUNT_DOWN.p_BR_B, "down")],
-        omega, out_R_BR=MOUNT_FORWARD.R_BR, out_p_BR_B_m=MOUNT_FORWARD.p_BR_B)
+    return fuse_front_down(front, down, MOUNT_FORWARD, MOUNT_DOWN, omega)
 
 
 def test_fused_velocity_is_the_truth_at_the_forward_radar_with_an_honest_covariance():

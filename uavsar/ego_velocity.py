@@ -217,8 +217,11 @@ class PreparedCloud:
     y_N: np.ndarray
     rows_N: np.ndarray
     n_input: int
-    p_N3: np.ndarray | None = None
-    """Positions [m] (radar frame), for the object weights of the hover test."""
+    p_N3: np.ndarray
+    """Positions [m] (radar frame)."""
+    w_N: np.ndarray
+    """Object weights of the detections (`_object_weights` over ``object_cell_m`` cells), for the
+    hover test and the MLESAC vote."""
 
 
 def prepare_points(points: np.ndarray, params: EgoVelocityParams) -> PreparedCloud | tuple[EgoReason, str, int]:
@@ -246,7 +249,8 @@ def prepare_points(points: np.ndarray, params: EgoVelocityParams) -> PreparedClo
         return EgoReason.TOO_FEW_POINTS, (
             f"{rows.size} distinct finite points beyond {params.min_range_m} m (of {n}); need {params.min_points}"), n
     u = pts[rows, :3] / r[rows, None]
-    return PreparedCloud(u, -pts[rows, 3], rows, n, pts[rows, :3])
+    p = pts[rows, :3]
+    return PreparedCloud(u, -pts[rows, 3], rows, n, p, _object_weights(p, params.object_cell_m))
 
 
 def _lstsq(H: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -437,13 +441,13 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     res = params.doppler_resolution_m_s
     near = np.abs(cloud.y_N) <= params.zero_velocity_k * res
     frac = float(near.mean())
-    if frac < params.zero_velocity_fraction and cloud.p_N3 is not None:
+    if frac < params.zero_velocity_fraction:
         # counted by object, not by detection: a person walking through the view is one compact
         # cluster of 15-60 detections, the static scene is spread over many cells; without this a
         # walker outnumbered the near-zero points, the consensus fit took over and, with the
         # lateral axis poorly observed near the boresight, fitted 0.3 m/s of sideways velocity
         # to the walker plus the static points at hover (PX4 hold, docs/px4.md)
-        w = _object_weights(cloud.p_N3, params.object_cell_m)
+        w = cloud.w_N
         frac = max(frac, float(np.sum(w[near]) / np.sum(w)))
     if frac < params.zero_velocity_fraction or near.sum() < params.min_inliers:
         return None
@@ -489,11 +493,10 @@ def _ground_fit(H_all: np.ndarray, owner: np.ndarray, y: np.ndarray, params: Ego
     double-count it). Returns ``(H, v, inliers, w, cost)``, ``cost`` the truncated (MSAC) sum of
     squared residuals over the detections.
     """
-    y_all = y[owner]
     if start is not None:
         v_k = np.asarray(start, float)
     else:
-        v_k = mlesac_wls(H_all, y_all, params, rng, prior=prior, w_obj=None if w_obj is None else w_obj[owner])[0]
+        v_k = mlesac_wls(H_all, y[owner], params, rng, prior=prior, w_obj=None if w_obj is None else w_obj[owner])[0]
     # `ground_rows`' layout: the n level rows first (row i is detection i's), then the floor rows
     n = y.shape[0]
     if not np.array_equal(owner[:n], np.arange(n)):
@@ -567,7 +570,7 @@ def estimate_ego_velocity(
     H = cloud.u_N3[:, :2] if planar else cloud.u_N3
     y = cloud.y_N
     n = H.shape[0]
-    w_obj = _object_weights(cloud.p_N3, params.object_cell_m) if params.object_votes and cloud.p_N3 is not None else None
+    w_obj = cloud.w_N if params.object_votes else None
     try:
         with np.errstate(all="ignore"):
             if spec.ground:
@@ -625,10 +628,9 @@ def estimate_ego_velocity(
     # Doppler main lobe (+/-2 bins under the Hann window) and its angle spread give several
     # detections whose errors are one error; each 0.5 m cell of inliers carries the information of
     # one detection, whose Doppler is good to about a bin (not the 1/sqrt(12) bin of a peak cell)
-    by_object = params.object_covariance and cloud.p_N3 is not None
-    floor2 = params.doppler_resolution_m_s**2 / (1 if by_object else 12)
+    floor2 = params.doppler_resolution_m_s**2 / (1 if params.object_covariance else 12)
     sigma2 = max(float(np.sum(sw * r_in**2) / max(np.sum(sw) - k, 1.0)), floor2)
-    if by_object:
+    if params.object_covariance:
         sw = sw * _object_weights(cloud.p_N3[inl], params.object_cell_m)
     with np.errstate(all="ignore"):
         cov_kk = sigma2 * np.linalg.inv((H_in * sw[:, None]).T @ H_in)

@@ -115,3 +115,17 @@ def fuse_velocities(
                "v_B_parts": [v.tolist() for v in v_list],
                "sd_B_parts": [np.sqrt(np.clip(np.diag(C), 0, None)).tolist() for C in cov_list]},
     )
+
+
+def fuse_front_down(front: VelocityEstimate, down: VelocityEstimate, front_mount, down_mount,
+                    omega_B_rad_s: np.ndarray) -> VelocityEstimate:
+    """The front radar's estimate fused with the down radar's, expressed at the front radar (what
+    the flow integrator takes); the down estimate alone where the front has none.
+
+    ``front_mount`` / ``down_mount``: anything with ``R_BR`` (3, 3) and ``p_BR_B`` (3,) [m], such
+    as ``harness.frames.Mount``.
+    """
+    return fuse_velocities(
+        [MountedEstimate(front, front_mount.R_BR, front_mount.p_BR_B, "front"),
+         MountedEstimate(down, down_mount.R_BR, down_mount.p_BR_B, "down")],
+        omega_B_rad_s, out_R_BR=front_mount.R_BR, out_p_BR_B_m=front_mount.p_BR_B)

@@ -44,7 +44,7 @@ from typing import Awaitable, Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from harness.mavsdk_calls import MAVSDK_CALL_DRAIN_S, drain_call_executor, install_call_executor
+from harness.mavsdk_calls import drain_call_executor, install_call_executor
 from harness.px4.bridge import BridgeStats, FlowNoiseModel, HilBridge
 from harness.px4.discover import OFFBOARD_PORT_BASE, Px4Install, find_px4
 from harness.px4.runner import Px4RunConfig, Px4Runner
@@ -541,7 +541,7 @@ async def tear_down(tasks, thread: threading.Thread, join_timeout_s: float, sdk,
         except BaseException:  # noqa: BLE001, S110 - a cancelled task's exit, nothing to keep
             pass
     if executor is not None:
-        await drain_call_executor(executor, MAVSDK_CALL_DRAIN_S)
+        await drain_call_executor(executor)
     thread.stop_event.set()
     if thread.is_alive():
         thread.join(timeout=join_timeout_s)

@@ -238,6 +238,36 @@ def test_hover_with_a_large_walker_in_view_is_still_a_hover(solver):
         assert est.valid and np.linalg.norm(est.v_R_m_s[:2]) < RES_M_S / 4, (est.v_R_m_s, est.solver, est.zero_velocity)
 
 
+@pytest.mark.parametrize("solver", [EgoSolver.RANSAC_LSQ_2D, EgoSolver.RANSAC_LSQ_3D])
+def test_paper_ransac_hover_with_a_walker_is_a_hover(solver):
+    """The paper's RANSAC at hover, seen as in the emulated lab: 35 static detections, a walker
+    of 20 spread over about 1 m (several object cells) crossing at 0.9 m/s, 10 % spurious points:
+    only ~60 % of the detections are near zero Doppler (under the 70 % hover test). Counting
+    detections, RANSAC's consensus is v ~ 0 (R^2 ~ 0: rejected) or the walker plus the static
+    points near the boresight (R^2 ~ 0.9: a wrong motion sent on as valid). Zero velocity as the
+    rival of the consensus by objects gives a hover in every one of 20 clouds."""
+    rng = np.random.default_rng(23)
+    for _ in range(20):
+        pts, _ = make_test_cloud((0.0, 0.0, 0.0), rng, n_static=35, person=False, n_ghosts=0, spurious_fraction=0.1)
+        c = np.array([2.5, -0.3, 0.0])
+        pp = c + rng.normal(0.0, [0.4, 0.3, 0.3], (20, 3))
+        up = pp / np.linalg.norm(pp, axis=1, keepdims=True)
+        d = np.round(-(up @ -np.array([0.3, 0.9, 0.0])) / RES_M_S) * RES_M_S
+        pts = np.vstack([pts, np.column_stack([pp, d, np.full(20, 20.0)])])
+        est = estimate_ego_velocity(pts, solver, PARAMS, rng)
+        assert est.valid and est.zero_velocity, (est.reason, est.v_R_m_s, est.r2)
+        # 35 points dither the bin less than 150 do: within a bin, and within 3 sigma of rest
+        sigma = np.sqrt(np.diag(est.covariance)[:2])
+        assert np.linalg.norm(est.v_R_m_s[:2]) < RES_M_S, (est.v_R_m_s, sigma)
+        assert np.all(np.abs(est.v_R_m_s[:2]) < 3.0 * sigma), (est.v_R_m_s, sigma)
+    # a slow lateral pass (0.3 m/s: the points within 30 deg of the boresight are within the
+    # consensus's 0.15 m/s of zero Doppler) is not a hover
+    for _ in range(20):
+        pts, _ = make_test_cloud((0.0, 0.3, 0.0), rng, n_static=35, n_ghosts=0)
+        est = estimate_ego_velocity(pts, solver, PARAMS, rng)
+        assert not est.zero_velocity, est.v_R_m_s
+
+
 def test_bad_input_flagged_with_reason():
     rng = np.random.default_rng(15)
     good, _ = make_test_cloud((0.5, 0.0, 0.0), rng)

@@ -427,9 +427,15 @@ def _object_weights(p_N3: np.ndarray, cell_m: float) -> np.ndarray:
     return 1.0 / counts[inverse.reshape(-1)]
 
 
-def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams, solver: str) -> VelocityEstimate | None:
+def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams, solver: str,
+                   rival_support: float | None = None) -> VelocityEstimate | None:
     """Hover: most ``|d|`` within ``k`` Doppler bins -> the least-squares fit of those points
     (sub-bin, near 0), covariance ``(res/2)^2 (H^T H)^-1``.
+
+    ``rival_support`` (a consensus's support: the object weights of its inliers whose residual is
+    within ``zero_velocity_k`` resolutions) replaces "most" by "as many objects as that
+    consensus": zero velocity is declared when the near-zero points' object weights add up to at
+    least ``ambiguity_support_ratio`` of it (see `estimate_ego_velocity`).
 
     Directions the near-zero points do not observe (eigenvalues of ``H^T H`` below
     ``1 / max_condition^2`` of the largest: the front radar's missing elevation, or the lateral
@@ -441,7 +447,12 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     res = params.doppler_resolution_m_s
     near = np.abs(cloud.y_N) <= params.zero_velocity_k * res
     frac = float(near.mean())
-    if frac < params.zero_velocity_fraction:
+    if rival_support is not None:
+        w = cloud.w_N
+        if not (near.sum() >= params.min_inliers and np.sum(w[near]) >= params.ambiguity_support_ratio * rival_support):
+            return None
+        frac = float(np.sum(w[near]) / np.sum(w))
+    elif frac < params.zero_velocity_fraction:
         # counted by object, not by detection: a person walking through the view is one compact
         # cluster of 15-60 detections, the static scene is spread over many cells; without this a
         # walker outnumbered the near-zero points, the consensus fit took over and, with the
@@ -449,7 +460,7 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
         # to the walker plus the static points at hover (PX4 hold, docs/px4.md)
         w = cloud.w_N
         frac = max(frac, float(np.sum(w[near]) / np.sum(w)))
-    if frac < params.zero_velocity_fraction or near.sum() < params.min_inliers:
+    if rival_support is None and (frac < params.zero_velocity_fraction or near.sum() < params.min_inliers):
         return None
     H = cloud.u_N3[near][:, :2] if planar else cloud.u_N3[near]
     lam, Q = np.linalg.eigh(H.T @ H)
@@ -600,7 +611,22 @@ def estimate_ego_velocity(
             else:
                 v_k, inl, w = spec.core(H, y, params, rng)
     except (NoConsensus, np.linalg.LinAlgError) as e:
-        return _invalid(cloud.n_input, EgoReason.NO_CONSENSUS, name, str(e))
+        zv = _zero_velocity(cloud, planar, params, name, rival_support=0.0) if spec.gate_r2 else None
+        return zv if zv is not None else _invalid(cloud.n_input, EgoReason.NO_CONSENSUS, name, str(e))
+    if spec.gate_r2:
+        # the paper's RANSAC counts detections: at hover its consensus is either v ~ 0, which the
+        # R^2 gate then rejects (zero Doppler leaves nothing to explain), or a walker's compact
+        # cluster plus the static points near the boresight (where lateral motion hardly shows),
+        # which R^2 accepts. Zero velocity is its rival hypothesis: hover when the near-zero
+        # points carry as many objects as the consensus, both scored alike (objects within
+        # zero_velocity_k Doppler bins; the consensus's own 0.15 m/s threshold is six bins, at
+        # which zero velocity would also explain most of a slow lateral pass). The MLESAC
+        # solvers weigh objects in their own consensus
+        with np.errstate(all="ignore"):
+            tight = inl & (np.abs(H @ v_k - y) <= params.zero_velocity_k * params.doppler_resolution_m_s)
+        zv = _zero_velocity(cloud, planar, params, name, rival_support=float(np.sum(cloud.w_N[tight])))
+        if zv is not None:
+            return zv
     n_in = int(inl.sum())
     ratio = n_in / n
     inliers = np.zeros(cloud.n_input, bool)

@@ -537,3 +537,26 @@ def test_covariance_counts_objects_not_their_detections():
     med, within = stats[True]
     assert np.all((med > 0.2) & (med < 1.2)) and np.all(within >= 0.85), stats
     assert np.all(stats[False][0] > 1.5), stats
+
+
+def test_hover_covariance_counts_objects_not_their_detections():
+    """Truth in the loop over 400 hold-like frames at hover (truth within +/-0.02 m/s, under a
+    Doppler bin): the hover branch's forward sigma, with ``object_covariance``, covers its error
+    (>= 90 % within 2 sigma, median z^2 below 1.2); counting every near-zero detection as an
+    independent half-bin measurement (the old covariance) said 2.6 x too little (median forward
+    z^2 ~ 3, 57 % within 2 sigma; PX4 holds showed the same ~3)."""
+    stats = {}
+    for oc in (True, False):
+        rng = np.random.default_rng(5)
+        z = []
+        params = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, object_covariance=oc)
+        for _ in range(400):
+            v = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 0.0])
+            est = estimate_ego_velocity(_few_objects_ahead(rng, v), EgoSolver.MLESAC_WLS_2D, params, np.random.default_rng(0))
+            if est.valid and est.zero_velocity:
+                z.append((est.v_R_m_s[0] - v[0]) / np.sqrt(est.covariance[0, 0]))
+        z = np.array(z)
+        assert len(z) > 100, len(z)
+        stats[oc] = (float(np.median(z**2)), float(np.mean(np.abs(z) < 2)))
+    assert stats[True][0] < 1.2 and stats[True][1] >= 0.9, stats
+    assert stats[False][0] > 1.5 and stats[False][1] < 0.8, stats

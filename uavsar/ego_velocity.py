@@ -474,7 +474,19 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     v_k = Q @ np.where(seen, (Q.T @ (H.T @ cloud.y_N[near])) / lam_seen, 0.0)
     if not (np.all(np.isfinite(v_k)) and np.linalg.norm(v_k) <= 2.0 * params.zero_velocity_k * res):
         return None
-    cov_kk = (Q * np.where(seen, (res / 2) ** 2 / lam_seen, params.planar_vz_var_m2_s2)) @ Q.T
+    if params.object_covariance:
+        # as the consensus's covariance: each object one measurement, good to about a Doppler bin
+        # (its detections share the peak cell's error). Counting every near-zero detection as an
+        # independent (res/2)-error measurement made the forward sigma 2.6 x too small: normalised
+        # forward error^2 median 3.0 over hold-like frames, 57 % within 2 sigma (PX4 holds: ~3)
+        r = H @ v_k - cloud.y_N[near]
+        sigma2 = max(float(np.sum(r**2) / max(r.size - int(seen.sum()), 1.0)), res**2)
+        w = _object_weights(cloud.p_N3[near], params.object_cell_m)
+        lam_w, Q_w = np.linalg.eigh((H * w[:, None]).T @ H)
+        seen_w = lam_w > lam_w[-1] / params.max_condition**2
+        cov_kk = (Q_w * np.where(seen_w, sigma2 / np.where(seen_w, lam_w, 1.0), params.planar_vz_var_m2_s2)) @ Q_w.T
+    else:
+        cov_kk = (Q * np.where(seen, (res / 2) ** 2 / lam_seen, params.planar_vz_var_m2_s2)) @ Q.T
     cond = float(np.sqrt(lam[-1] / lam[seen].min()))
     v = np.zeros(3)
     v[: H.shape[1]] = v_k

@@ -68,18 +68,48 @@ class FlyConfig:
     """Emulator impairments of the down radar (None: the SimConfig default)."""
     px4_params: tuple[tuple[str, float], ...] = ()
     """PX4 parameters set after the version's file (PX4 backend only)."""
+    lockstep: bool = True
+    """Embedded backend: the vehicle clock moves only while the mission waits (``_Lockstep``), so
+    a seed flies the same flight every time; False: the simulation runs free, paced at
+    ``max_rtf``, and the mission streams setpoints in wall time."""
 
 
 class _PhysicsThread(threading.Thread):
-    """Steps the simulation and the embedded autopilot; records truth and estimates at 50 Hz."""
+    """Steps the simulation and the embedded autopilot; records truth and estimates at 50 Hz.
 
-    def __init__(self, sim: Simulation, ap, rec: FlightRecord, max_rtf: float, log_writer=None) -> None:
+    Free-running (paced at ``max_rtf``), or in lockstep (``lockstep=True``): it steps only up to
+    the physics step the mission granted (:meth:`grant`) and then stands still, so that what the
+    mission sees and sends lands on the same physics steps in every run of a seed.
+    """
+
+    def __init__(self, sim: Simulation, ap, rec: FlightRecord, max_rtf: float, log_writer=None,
+                 lockstep: bool = False) -> None:
         super().__init__(name="uavsar-physics", daemon=True)
         self.sim, self.ap, self.rec, self.max_rtf = sim, ap, rec, max_rtf
         self.stop_event = threading.Event()
         self.error: BaseException | None = None
         self.log_writer = log_writer
         self._t_wall0 = time.monotonic()
+        self._cond = threading.Condition()
+        self._granted: int | None = 0 if lockstep else None  # physics steps; None: free-running
+        self.steps = 0
+
+    def grant(self, steps: int) -> None:
+        """Lockstep: run until ``steps`` physics steps in all."""
+        with self._cond:
+            self._granted = int(steps)
+            self._cond.notify_all()
+
+    def release(self) -> None:
+        """Leave lockstep: run free (paced) from now on."""
+        with self._cond:
+            self._granted = None
+            self._cond.notify_all()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        with self._cond:
+            self._cond.notify_all()
 
     def run(self) -> None:
         try:
@@ -90,9 +120,19 @@ class _PhysicsThread(threading.Thread):
             t_wall0 = time.monotonic()
             t_sim0 = sim.t_s
             while not self.stop_event.is_set():
+                with self._cond:
+                    paced_before = self._granted is None
+                    while self._granted is not None and k >= self._granted and not self.stop_event.is_set():
+                        self._cond.wait(0.05)
+                    locked = self._granted is not None
+                if self.stop_event.is_set():
+                    break
+                if not locked and not paced_before:  # just released: pace from here
+                    t_wall0, t_sim0 = time.monotonic(), sim.t_s
                 out = sim.step(u)
                 u = ap.step(out)
                 k += 1
+                self.steps = k
                 if k % decim == 0:
                     s = out.state
                     od = ap.odometry()
@@ -100,6 +140,8 @@ class _PhysicsThread(threading.Thread):
                     self.rec.add_estimate(s.t_s, od.p_N, od.v_N, od.q_NB, od.armed)
                 if self.log_writer is not None:
                     self.log_writer.on_step(out, ap)
+                if locked:
+                    continue
                 # pace: never more than max_rtf x real time
                 ahead = (sim.t_s - t_sim0) / self.max_rtf - (time.monotonic() - t_wall0)
                 if ahead > 0.002:
@@ -107,6 +149,75 @@ class _PhysicsThread(threading.Thread):
         except BaseException as exc:  # surfaced by the runner
             self.error = exc
             log.exception("physics thread failed")
+
+
+class _Lockstep:
+    """The mission's side of lockstep: ``MissionContext.advance``.
+
+    ``advance(s)``: (1) wait until the autopilot holds the setpoint the mission last sent
+    (``ctx.expected_setpoint``; the physics must not move on before a command has landed), (2)
+    grant the physics thread the steps of ``s`` (rounded up to whole 4 ms steps, at least one)
+    and wait for it to stand still there, (3) ask the MAVLink face for a burst of every stream
+    from that state followed by a numbered marker, and wait until MAVSDK delivers the marker:
+    MAVSDK hands on messages in the order they came, so whatever telemetry the mission reads
+    next describes the state it stopped at, however slow the machine. Each step is bounded in
+    wall time; a stalled simulation or link is an error, not a hang.
+    """
+
+    def __init__(self, sim: Simulation, physics: _PhysicsThread, ap, timeout_s: float = 30.0) -> None:
+        self.sim, self.physics, self.ap, self.timeout_s = sim, physics, ap, timeout_s
+        self.ctx = None
+        self.marker_seen = 0
+        self.advances = 0
+        self._dt = 1.0 / sim.config.physics_rate_hz
+
+    async def watch_markers(self, drone) -> None:
+        """Background task: the newest lockstep marker MAVSDK delivered."""
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        from harness.embedded.mavlink_face import LOCKSTEP_MARKER
+
+        name = LOCKSTEP_MARKER.decode()
+        async for msg in MavlinkDirectAsync(drone.system).subscribe_message("NAMED_VALUE_INT"):
+            try:
+                fields = json.loads(msg.fields_json)
+            except ValueError:
+                continue
+            if str(fields.get("name", "")).rstrip("\x00") == name:
+                self.marker_seen = int(fields.get("value", 0))
+
+    async def _until(self, done, what: str) -> None:
+        wall_end = time.monotonic() + self.timeout_s
+        while not done():
+            if self.physics.error is not None:
+                raise RuntimeError(f"simulation failed: {self.physics.error!r}")
+            if time.monotonic() > wall_end:
+                from missions.common import MissionError
+
+                raise MissionError(f"lockstep: {what} within {self.timeout_s:.0f} s wall (t={self.sim.t_s:.3f} s)")
+            await asyncio.sleep(0.0005)
+
+    def _holds_expected(self) -> bool:
+        exp = self.ctx.expected_setpoint if self.ctx is not None else None
+        if exp is None:
+            return True
+        sp = self.ap.offboard_setpoint()
+        if sp is None:
+            return False
+        p, v, yaw_deg = exp
+        dyaw = (math.radians(yaw_deg) - sp.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        return bool(np.allclose(sp.p_N, p, atol=1e-3) and np.allclose(sp.v_N, v, atol=1e-3) and abs(dyaw) < 1e-3)
+
+    async def advance(self, vehicle_s: float) -> None:
+        await self._until(self._holds_expected, "the autopilot did not receive the mission's setpoint")
+        steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
+        self.physics.grant(steps)
+        await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
+        face = self.ap.face
+        if face is not None:
+            n = face.request_burst()
+            await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
+        self.advances += 1
 
 
 def _progress(cfg: FlyConfig):
@@ -119,7 +230,8 @@ def _progress(cfg: FlyConfig):
     )
 
 
-async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _PhysicsThread, url: str) -> tuple[list, list, str]:
+async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _PhysicsThread, url: str,
+                       lockstep: _Lockstep | None = None) -> tuple[list, list, str]:
     from harness.mavsdk_calls import drain_call_executor, install_call_executor
     from missions.common import MissionContext, connect
 
@@ -127,6 +239,11 @@ async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _P
     executor = install_call_executor()
     sdk, drone = await connect(url, timeout_s=30.0)
     status = "completed"
+    watch = None
+    if lockstep is not None:
+        lockstep.ctx = ctx
+        ctx.advance = lockstep.advance
+        watch = asyncio.create_task(lockstep.watch_markers(drone))
     try:
         with _progress(cfg) as prog:
             task = prog.add_task(f"{cfg.mission} ({cfg.backend.value})", total=None, info="")
@@ -159,6 +276,9 @@ async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _P
         status = f"failed: {type(exc).__name__}: {exc}"
         log.error("mission %s: %s", cfg.mission, status)
     finally:
+        if watch is not None:
+            watch.cancel()
+            await asyncio.gather(watch, return_exceptions=True)
         await drain_call_executor(executor)  # no MAVSDK call may be inside the library when it is destroyed
         sdk.destroy()
     return ctx.phases, ctx.setpoints, status
@@ -196,17 +316,21 @@ def fly(cfg: FlyConfig) -> dict:
         recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz,
                                      metadata={"mission": cfg.mission, "backend": cfg.backend.value, "scene": cfg.scene,
                                                "seed": str(cfg.seed)})
-    physics = _PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder)
+    physics = _PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder, lockstep=cfg.lockstep)
+    lockstep = _Lockstep(sim, physics, ap) if cfg.lockstep else None
     physics.start()
     try:
-        phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}"))
+        phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}",
+                                                             lockstep))
         # let the record see the state the mission left (touched down, disarmed): 0.5 s more of vehicle time
         t_end = sim.t_s + 0.5
+        if lockstep is not None:
+            physics.grant(physics.steps + int(round(0.5 * sim.config.physics_rate_hz)))
         wall_end = time.monotonic() + 10.0
-        while sim.t_s < t_end and time.monotonic() < wall_end and physics.is_alive():
+        while sim.t_s < t_end - 1e-9 and time.monotonic() < wall_end and physics.is_alive():
             time.sleep(0.01)
     finally:
-        physics.stop_event.set()
+        physics.stop()
         physics.join(timeout=10.0)
         ap.close()
     rec.phases, rec.setpoints, rec.frames = phases, setpoints, sim.frames

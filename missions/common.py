@@ -98,12 +98,35 @@ class MissionContext:
     phases: list[Phase] = field(default_factory=list)
     setpoints: list[tuple[float, tuple[float, float, float], tuple[float, float, float]]] = field(default_factory=list)
     log: logging.Logger = log
+    advance: Callable[[float], Awaitable[None]] | None = None
+    """Lockstep (the embedded backend): the vehicle clock stands still until the mission waits;
+    ``await advance(s)`` runs ``s`` of vehicle time and returns when the telemetry of the new
+    state has reached MAVSDK. None: the clock runs by itself (PX4, a real vehicle)."""
+    tick_s: float = 0.05
+    """Vehicle time between the setpoint updates of a moving target, in lockstep."""
+    expected_setpoint: tuple | None = None
+    """``(p_N, v_N, yaw_deg)`` last sent by the offboard flight: in lockstep the vehicle clock
+    waits for the autopilot to hold it (None: nothing to wait for)."""
 
     def now(self) -> float:
         return float(self.clock())
 
+    @property
+    def lockstep(self) -> bool:
+        return self.advance is not None
+
+    async def wait(self, vehicle_s: float, wall_s: float) -> None:
+        """One poll step: ``vehicle_s`` of vehicle time in lockstep, else ``wall_s`` of wall time."""
+        if self.advance is not None:
+            await self.advance(vehicle_s)
+        else:
+            await asyncio.sleep(wall_s)
+
     async def sleep(self, seconds: float, poll_s: float = 0.02) -> None:
         """Sleep ``seconds`` of vehicle time."""
+        if self.advance is not None:
+            await self.advance(seconds)
+            return
         t_end = self.now() + seconds
         wall_limit = time.monotonic() + max(10.0, 5.0 * seconds / max(self.speed_factor, 0.05) + 10.0)
         while self.now() < t_end:
@@ -178,7 +201,7 @@ async def wait_until(pred: Callable[[], Awaitable[bool]], ctx: MissionContext, v
             return
         if ctx.now() > t_end or time.monotonic() > wall_end:
             raise MissionError(f"timed out after {vehicle_s:.0f} s (vehicle time) waiting for {what}")
-        await asyncio.sleep(poll_s)
+        await ctx.wait(poll_s, poll_s)
 
 
 async def wait_healthy(drone: Drone, ctx: MissionContext, vehicle_s: float = 120.0, settle_s: float = 2.0,
@@ -274,7 +297,13 @@ class OffboardFlight:
     """Streams position + velocity setpoints in NED at a fixed wall rate while a mission runs.
 
     The stream keeps the autopilot's offboard timeout fed; the mission moves the target with
-    :meth:`fly_to` / :meth:`line` (jerk-limited raised-cosine profiles) in vehicle time.
+    :meth:`line` (jerk-limited raised-cosine profiles) and :meth:`hold` in vehicle time.
+
+    In lockstep (``ctx.lockstep``) there is no stream of our own: each change of the target is
+    sent once, before the vehicle clock moves on (``ctx.expected_setpoint`` makes the harness
+    wait until the autopilot holds it), and MAVSDK's offboard plugin repeats the last setpoint
+    on its own (20 Hz) for the autopilot's timeout; a second sender could deliver an older value
+    after the newer one.
     """
 
     def __init__(self, drone: Drone, ctx: MissionContext, yaw_deg: float, rate_hz: float = 20.0) -> None:
@@ -302,13 +331,26 @@ class OffboardFlight:
         except BaseException as exc:  # keep it for the mission to raise
             self._error = exc
 
+    async def _push(self) -> None:
+        """Lockstep: send the current target now and record it (the stream does neither)."""
+        await self._send()
+        self.ctx.expected_setpoint = (self.p, self.v, self.yaw_deg)
+        if not self.ctx.setpoints or self.ctx.setpoints[-1][0] != self.ctx.now():
+            self.ctx.setpoints.append((self.ctx.now(), self.p, self.v))
+        else:
+            self.ctx.setpoints[-1] = (self.ctx.now(), self.p, self.v)
+
     async def start(self, p_start: tuple[float, float, float]) -> None:
         self.p, self.v = p_start, (0.0, 0.0, 0.0)
         await self._send()
         await asyncio.wait_for(self.drone.offboard.start(), 15.0)
-        self._task = asyncio.create_task(self._stream())
+        if self.ctx.lockstep:
+            await self._push()
+        else:
+            self._task = asyncio.create_task(self._stream())
 
     async def stop(self) -> None:
+        self.ctx.expected_setpoint = None
         if self._task is not None:
             self._task.cancel()
             try:
@@ -353,11 +395,19 @@ class OffboardFlight:
                 s = vmax * ramp_s / 2 + vmax * cruise_s + vmax * (tau / 2 + ramp_s / (2 * math.pi) * math.sin(math.pi * tau / ramp_s))
             self.p = tuple(a + ui * s for a, ui in zip(p0, u))
             self.v = tuple(ui * v for ui in u)
-            await asyncio.sleep(0.01)
+            if self.ctx.lockstep:
+                await self._push()
+            await self.ctx.wait(self.ctx.tick_s, 0.01)
         self.p, self.v = p_to, (0.0, 0.0, 0.0)
+        if self.ctx.lockstep:
+            await self._push()
 
     async def hold(self, seconds: float) -> None:
         self.v = (0.0, 0.0, 0.0)
+        if self.ctx.lockstep:
+            await self._push()
+            await self.ctx.sleep(seconds)
+            return
         t_end = self.ctx.now() + seconds
         while self.ctx.now() < t_end:
             self._check()

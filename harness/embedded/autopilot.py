@@ -218,6 +218,11 @@ class EmbeddedAutopilot:
         with self.lock:
             return self.commander.set_mode(mode)
 
+    def offboard_setpoint(self) -> Setpoint | None:
+        """The offboard setpoint the commander holds (None before the first)."""
+        with self.lock:
+            return self.commander.offboard_setpoint
+
     def set_offboard_setpoint(self, sp: Setpoint) -> None:
         with self.lock:
             self.commander.set_offboard_setpoint(sp)

@@ -418,6 +418,10 @@ class Commander:
             return self.hold()
         return CommandResult.UNSUPPORTED
 
+    @property
+    def offboard_setpoint(self) -> Setpoint | None:
+        return self._offboard_sp
+
     def set_offboard_setpoint(self, sp: Setpoint) -> None:
         """A setpoint from SET_POSITION_TARGET_LOCAL_NED (stamped now, sim and wall time)."""
         self._offboard_sp = sp

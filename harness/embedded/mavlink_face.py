@@ -79,6 +79,9 @@ __all__ = ["MavlinkFaceError", "MavlinkFace", "local_to_global", "global_to_loca
 
 log = logging.getLogger(__name__)
 
+LOCKSTEP_MARKER = b"uavsar_ls"
+"""``NAMED_VALUE_INT.name`` of the lockstep marker (:meth:`MavlinkFace.request_burst`)."""
+
 PX4_VERSION = (1, 15, 0)
 """The PX4 release whose behaviour the face follows (AUTOPILOT_VERSION.flight_sw_version)."""
 
@@ -233,6 +236,9 @@ class MavlinkFace:
         self._raw_mission: list = []
         self._reached_sent = 0
         self.received: dict[str, int] = {}
+        self._burst_lock = threading.Lock()
+        self._burst_requested = 0
+        self._burst_sent = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -265,9 +271,28 @@ class MavlinkFace:
                         continue
                     for m in msgs:
                         self._handle(m)
-                self._streams(time.monotonic())
+                with self._burst_lock:
+                    burst = self._burst_requested
+                if burst != self._burst_sent:
+                    for k in self._next:  # every stream now, then the marker
+                        self._next[k] = 0.0
+                    self._streams(time.monotonic())
+                    t_s = self.ap.odometry().t_s
+                    t_ms = int(max(0.0, t_s if math.isfinite(t_s) else 0.0) * 1000.0)
+                    self.mav.named_value_int_send(t_ms, LOCKSTEP_MARKER, burst)
+                    self._burst_sent = burst
+                else:
+                    self._streams(time.monotonic())
             except Exception:  # keep the link alive whatever one message does
                 log.exception("MAVLink face: error in the I/O loop")
+
+    def request_burst(self) -> int:
+        """Send every stream at once from the current state, then ``NAMED_VALUE_INT`` named
+        ``LOCKSTEP_MARKER`` whose value is the returned number: a client that has seen it has
+        seen all the telemetry of that state (one socket, one receiving thread: in order)."""
+        with self._burst_lock:
+            self._burst_requested = (self._burst_requested + 1) & 0x7FFFFFFF
+            return self._burst_requested
 
     # ------------------------------------------------------------------ streams
     def _due(self, name: str, now: float) -> bool:

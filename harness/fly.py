@@ -218,6 +218,11 @@ class _Lockstep:
             n = face.request_burst()
             await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
         self.advances += 1
+        # the setpoint in force, sampled at every clock step (holds and polls send nothing new;
+        # the tracking figures interpolate the record)
+        exp = self.ctx.expected_setpoint if self.ctx is not None else None
+        if exp is not None and (not self.ctx.setpoints or self.ctx.setpoints[-1][0] < self.ctx.now()):
+            self.ctx.setpoints.append((self.ctx.now(), exp[0], exp[1]))
 
 
 def _progress(cfg: FlyConfig):

@@ -28,10 +28,10 @@ atomically: temporary file, fsync, ``os.replace``). A resumed sweep skips done r
 were in flight when the sweep was killed are flown again. Every start of a run appends one line
 to ``DIR/runs/<id>/attempts.jsonl``.
 
-Determinism: the embedded flight is paced by the simulation clock, but the MAVSDK mission (and
-its setpoint stream) runs on the wall clock, so two flights of the same seed differ slightly;
-``wall_time_s`` and ``realtime_factor`` are wall-clock figures outright (``WALL_CLOCK_FIGURES``).
-See docs/sweeps.md for the measured spread.
+Determinism: embedded flights run in lockstep (the vehicle clock moves only while the MAVSDK
+mission waits, ``harness.fly._Lockstep``), so a run flies the same flight on any executor and
+every figure repeats exactly but ``wall_time_s``, ``realtime_factor`` and ``run_wall_s``
+(``WALL_CLOCK_FIGURES``); :func:`compare_rows`. PX4 flights run on the wall clock and do not.
 """
 
 from __future__ import annotations
@@ -97,58 +97,23 @@ chi-square probability; set ``autopilot.flow_gate_probability`` etc. directly.
 WALL_CLOCK_FIGURES: tuple[str, ...] = ("wall_time_s", "realtime_factor", "run_wall_s")
 """Figures that measure the wall clock, not the flight: never compared between sweeps."""
 
-REPEAT_TOLERANCES: dict[str, float] = {
-    # figure: largest |a - b| between two flights of one seed (about 1.5 x the spread measured
-    # over 3 repeats of 2 truth-aided configs on a loaded 2-core machine; docs/sweeps.md)
-    "sim_time_s": 6.0, "stability.in_flight_s": 0.5,
-    "sar.acceptance_rate": 0.25, "sar.settled_acceptance_rate": 0.25, "sar.accepted": 6, "sar.settled_accepted": 5,
-    "sar.windows": 1, "sar.settled_windows": 2,
-    "odometry.velocity_mae_m_s": 0.003, "odometry.velocity_max_err_m_s": 0.005, "odometry.altitude_mae_m": 0.004,
-    "odometry.horizontal_position_drift_m": 0.04, "odometry.radar_range_mae_m": 0.001,
-    "odometry.radar_velocity_mae_m_s": 0.002, "odometry.flow_valid_fraction": 0.2, "odometry.range_valid_fraction": 0.1,
-    "stability.horizontal_rms_m": 0.04, "stability.horizontal_max_m": 0.08, "stability.vertical_rms_m": 0.01,
-    "stability.vertical_max_m": 0.015, "stability.max_tilt_deg": 1.0, "stability.ground_contacts_in_flight": 0,
-}
-"""Tolerances of :func:`compare_rows`; ``sar.rejections.*`` get 4 windows, other figures 30 % or 0.01."""
-
-REPEAT_EXCLUDED: tuple[str, ...] = ("stability.landed", "odometry.radar_frames", "sar.acceptance_rate",
-                                    "sar.settled_acceptance_rate", "sar.accepted", "sar.settled_accepted",
-                                    "sar.rejections")
-"""Not compared between repeats: ``stability.landed`` races at the end of the flight (the flight
-stops when MAVSDK sees the disarm, sometimes before the 50 Hz record holds a disarmed sample);
-``odometry.radar_frames`` counts frames over ``sim_time_s``, which moves with the wall-clock connect;
-the synthetic-array acceptance figures: the mission streams its setpoints in wall time, so under load
-they are sparser in vehicle time and the velocity less steady (seen under CI load: 0.22 against 0.56
-for one seed). Until missions step in simulation time these are not repeatable; docs/sweeps.md."""
-
-
 def compare_rows(a: dict, b: dict) -> list[str]:
-    """Differences beyond repeat tolerance between two result rows of the same run id.
+    """Differences between two result rows of the same run id, e.g. the local and the Ray table.
 
-    Identity, parameters, outcome and status must match exactly; figures within
-    ``REPEAT_TOLERANCES`` (wall-clock figures and ``REPEAT_EXCLUDED`` are skipped). Check verdicts
-    and ``passed`` are not compared: they are functions of the figures, and flip when a figure
-    lies within its tolerance of a check's limit.
+    Embedded flights run in lockstep (``harness.fly._Lockstep``): a seed flies the same flight
+    every time, so every column must be equal (NaN equals NaN) but the wall-clock figures
+    (``WALL_CLOCK_FIGURES``). PX4 flights are not repeatable this way (PX4 and its MAVSDK mission
+    run on the wall clock); compare those by their spread, not with this.
     """
     bad = []
     for k in sorted(set(a) | set(b)):
+        if k in WALL_CLOCK_FIGURES:
+            continue
         va, vb = a.get(k), b.get(k)
-        if (k in WALL_CLOCK_FIGURES or any(k == e or k.startswith(e + ".") for e in REPEAT_EXCLUDED)
-                or k.startswith("check.") or k == "passed"):
+        if isinstance(va, float) and isinstance(vb, float) and math.isnan(va) and math.isnan(vb):
             continue
-        if k in ("run_id", "outcome", "status") or k.startswith("param."):
-            if va != vb:
-                bad.append(f"{k}: {va!r} != {vb!r}")
-            continue
-        if not all(isinstance(v, (int, float)) for v in (va, vb)):
-            if va != vb:
-                bad.append(f"{k}: {va!r} vs {vb!r}")
-            continue
-        if math.isnan(va) and math.isnan(vb):
-            continue
-        tol = REPEAT_TOLERANCES.get(k, 4 if k.startswith("sar.rejections.") else max(0.01, 0.3 * max(abs(va), abs(vb))))
-        if not abs(va - vb) <= tol:
-            bad.append(f"{k}: {va:.6g} vs {vb:.6g} (tolerance {tol:g})")
+        if va != vb:
+            bad.append(f"{k}: {va!r} != {vb!r}")
     return bad
 
 

@@ -178,11 +178,8 @@ def test_tiny_sweep_on_ray_gives_the_same_table(tiny_local, tmp_path):
     for r in res["rows"]:
         assert (tmp_path / "ray" / "runs" / r["run_id"] / "flight" / "report.json").is_file()
         assert (tmp_path / "ray" / "runs" / r["run_id"] / "stderr.log").is_file()
-    # Same seeds, same figures. The mission's setpoint stream runs on the wall clock, so repeated
-    # flights of one seed are not identical: compare_rows holds identity, parameters, outcome and
-    # status exactly and each figure within REPEAT_TOLERANCES (~1.5 x the spread measured over 3
-    # repeats, docs/sweeps.md); wall-clock figures and stability.landed (a race at the end of the
-    # flight) are excluded.
+    # Same seeds, same figures: embedded flights run in lockstep, so every column is equal but the
+    # wall-clock ones (run_wall_s, wall_time_s, realtime_factor)
     by_id = {r["run_id"]: r for r in local["rows"]}
     for r in res["rows"]:
         assert not compare_rows(by_id[r["run_id"]], r), f"{r['run_id']}: {compare_rows(by_id[r['run_id']], r)}"

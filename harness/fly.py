@@ -3,8 +3,10 @@
 The simulation (vehicle, sensors, emulated radars and estimators) runs in a thread; the mission
 script runs in the asyncio loop and talks to the autopilot through the real MAVSDK client, exactly
 as it would to PX4 or a real vehicle. Mission waits are in vehicle time (``ctx.clock`` is the
-simulation clock). The simulation runs as fast as it can, capped at ``max_rtf`` times real time so
-that the mission's setpoint stream stays dense in vehicle time.
+simulation clock). By default the two run in lockstep (:class:`_Lockstep`): the simulation moves
+only while the mission waits, so a seed flies the same flight however loaded the machine is.
+With ``lockstep=False`` the simulation runs as fast as it can, capped at ``max_rtf`` times real
+time so that the mission's setpoint stream stays dense in vehicle time.
 
 Afterwards the flight's time series become ``report.json`` (stability, odometry, synthetic-array
 acceptance, imaging, checks) and PNGs.

@@ -137,6 +137,18 @@ def tiny_local(tmp_path_factory):
     return path, run_sweep(path, workers=2, out=d / "out", progress=False)
 
 
+def test_compare_rows_is_exact_but_for_the_wall_clock():
+    row = {"run_id": "a", "outcome": "ok", "param.seed": 0, "sar.acceptance_rate": 0.5,
+           "odometry.velocity_mae_m_s": 0.0123456789, "imaging.psf_3db_deg": float("nan"),
+           "wall_time_s": 30.0, "realtime_factor": 0.7, "run_wall_s": 41.0}
+    other = {**row, "wall_time_s": 55.0, "realtime_factor": 0.4, "run_wall_s": 70.0}
+    assert compare_rows(row, other) == []
+    moved = {**other, "odometry.velocity_mae_m_s": 0.0123456788}
+    assert compare_rows(row, moved) == ["odometry.velocity_mae_m_s: 0.0123456789 != 0.0123456788"]
+    assert compare_rows(row, {k: v for k, v in row.items() if k != "sar.acceptance_rate"}) == \
+        ["sar.acceptance_rate: 0.5 != None"]
+
+
 @pytest.mark.slow
 @pytest.mark.flight
 def test_tiny_sweep_writes_table_plot_and_summary(tiny_local):

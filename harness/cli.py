@@ -132,7 +132,9 @@ def fly(
     param: list[str] = typer.Option([], "--param", help="Mission parameter KEY=VALUE (repeatable)."),
     aiding: str = typer.Option("emulated", help="emulated (radar emulator + estimators) or truth (noisy truth)."),
     out: Path = typer.Option(Path("runs/fly"), help="Output directory."),
-    max_rtf: float = typer.Option(4.0, help="Cap on the real-time factor."),
+    max_rtf: float = typer.Option(4.0, help="Cap on the real-time factor (free-running only)."),
+    lockstep: bool = typer.Option(True, help="Embedded: the simulation moves only while the mission waits "
+                                             "(a seed flies the same flight every time); --no-lockstep: free-running."),
     instance: int = typer.Option(0, help="Instance id: MAVLink port 14540+i (and PX4's 4560+i, ...)."),
     json_out: bool = typer.Option(False, "--json", help="Print report.json to stdout."),
 ) -> None:
@@ -160,7 +162,7 @@ def fly(
     except ValueError as exc:
         _fail(str(exc))
     cfg = FlyConfig(mission=mission, backend=be, px4_path=px4, scene=scene, seed=seed, mission_params=params,
-                    out=out, aiding=aid, max_rtf=max_rtf, progress=True, instance=instance)
+                    out=out, aiding=aid, max_rtf=max_rtf, progress=True, instance=instance, lockstep=lockstep)
     try:
         report = run_fly(cfg)
     except FlightSetupError as exc:

@@ -171,6 +171,7 @@ class _Lockstep:
         self.ctx = None
         self.marker_seen = 0
         self.advances = 0
+        self._matched = None
         self._dt = 1.0 / sim.config.physics_rate_hz
 
     async def watch_markers(self, drone) -> None:
@@ -208,10 +209,18 @@ class _Lockstep:
             return False
         p, v, yaw_deg = exp
         dyaw = (math.radians(yaw_deg) - sp.yaw_rad + math.pi) % (2 * math.pi) - math.pi
-        return bool(np.allclose(sp.p_N, p, atol=1e-3) and np.allclose(sp.v_N, v, atol=1e-3) and abs(dyaw) < 1e-3)
+        if np.allclose(sp.p_N, p, atol=1e-3) and np.allclose(sp.v_N, v, atol=1e-3) and abs(dyaw) < 1e-3:
+            self._matched = sp  # the very object checked: a later arrival cannot slip in between
+            return True
+        return False
 
     async def advance(self, vehicle_s: float) -> None:
+        self._matched = None
         await self._until(self._holds_expected, "the autopilot did not receive the mission's setpoint")
+        # fly exactly that setpoint until the next advance: a late repeat of the previous one from
+        # MAVSDK's offboard thread must not overwrite it mid-step
+        if hasattr(self.ap, "latch_offboard_setpoint"):
+            self.ap.latch_offboard_setpoint(self._matched)
         steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
         self.physics.grant(steps)
         await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
@@ -301,6 +310,19 @@ def fly(cfg: FlyConfig) -> dict:
         raise FlightSetupError(str(exc)) from None
     if cfg.backend is Backend.PX4:
         return _fly_px4(cfg, mission_mod)
+    if not cfg.lockstep:
+        return _fly_embedded(cfg, mission_mod)
+    # one BLAS / torch thread: a matrix product split over another number of threads sums in
+    # another order, and the last bits of a flight would depend on the machine's or the executor's
+    # thread settings (Ray runs its tasks with OMP_NUM_THREADS=1: 2 of 15 runs of the example
+    # sweep differed from the local pool's in the 8th digit)
+    from harness.bench import one_core
+
+    with one_core():
+        return _fly_embedded(cfg, mission_mod)
+
+
+def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t_wall = time.monotonic()

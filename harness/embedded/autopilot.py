@@ -223,6 +223,11 @@ class EmbeddedAutopilot:
         with self.lock:
             return self.commander.offboard_setpoint
 
+    def latch_offboard_setpoint(self, sp: Setpoint | None) -> None:
+        """See :meth:`Commander.latch_offboard_setpoint`."""
+        with self.lock:
+            self.commander.latch_offboard_setpoint(sp)
+
     def set_offboard_setpoint(self, sp: Setpoint) -> None:
         with self.lock:
             self.commander.set_offboard_setpoint(sp)

@@ -261,6 +261,7 @@ class Commander:
         self.mission_finished = False
         self._est: EkfState | None = None
         self._offboard_sp: Setpoint | None = None
+        self._offboard_latched: Setpoint | None = None
         self._offboard_seen = _Dual()
         self._armed_at = _Dual()
         self._target: np.ndarray | None = None
@@ -365,6 +366,8 @@ class Commander:
     def land(self) -> CommandResult:
         if not self.armed:
             return CommandResult.DENIED
+        if self.mode is FlightMode.LAND:  # a repeat (MAVSDK resends a command whose ack is late)
+            return CommandResult.ACCEPTED
         self._enter(FlightMode.LAND)
         self._target = self._p()
         self._yaw_target = self._yaw()
@@ -398,7 +401,14 @@ class Commander:
         return CommandResult.ACCEPTED
 
     def set_mode(self, mode: FlightMode) -> CommandResult:
-        """DO_SET_MODE: HOLD, OFFBOARD, MISSION, TAKEOFF, LAND, RTL (others are unsupported)."""
+        """DO_SET_MODE: HOLD, OFFBOARD, MISSION, TAKEOFF, LAND, RTL (others are unsupported).
+
+        The mode the vehicle is already in is accepted and changes nothing (as PX4 does): MAVSDK
+        resends a command whose acknowledgement comes late, and re-entering OFFBOARD or HOLD
+        would restart the setpoint smoother from the estimate at a moment set by the link."""
+        if mode is self.mode and mode in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.LAND,
+                                          FlightMode.RTL, FlightMode.MISSION):
+            return CommandResult.ACCEPTED
         if mode is FlightMode.HOLD:
             return self.hold()
         if mode is FlightMode.OFFBOARD:
@@ -420,7 +430,16 @@ class Commander:
 
     @property
     def offboard_setpoint(self) -> Setpoint | None:
+        """The last offboard setpoint received."""
         return self._offboard_sp
+
+    def latch_offboard_setpoint(self, sp: Setpoint | None) -> None:
+        """Lockstep: fly ``sp`` whatever arrives until the next latch (None: the last received).
+
+        MAVSDK's offboard plugin repeats the last setpoint from its own thread; a repeat of the
+        previous value can leave after a newer one and overwrite it for a moment, at a time that
+        depends on the machine's load. Arrivals still feed the offboard timeout."""
+        self._offboard_latched = sp
 
     def set_offboard_setpoint(self, sp: Setpoint) -> None:
         """A setpoint from SET_POSITION_TARGET_LOCAL_NED (stamped now, sim and wall time)."""
@@ -580,7 +599,7 @@ class Commander:
             else:
                 sp = self._goto_setpoint(dt_s)
         elif mode is FlightMode.OFFBOARD:
-            o = self._offboard_sp
+            o = self._offboard_latched if self._offboard_latched is not None else self._offboard_sp
             wants_air = o is not None and (
                 (math.isfinite(o.v_N[2]) and o.v_N[2] < -0.1)
                 or (math.isfinite(o.p_N[2]) and self.home_N is not None and o.p_N[2] < self.home_N[2] - 0.2))

@@ -208,8 +208,12 @@ class _Lockstep:
         if sp is None:
             return False
         p, v, yaw_deg = exp
+        # MAVLink carries float32: the setpoint sent is the float32 of the mission's, to its last
+        # bit. A looser match (it was 1 mm) also takes the previous setpoint where a ramp moves
+        # less than that in a tick, and which of the two is flown then depends on timing
         dyaw = (math.radians(yaw_deg) - sp.yaw_rad + math.pi) % (2 * math.pi) - math.pi
-        if np.allclose(sp.p_N, p, atol=1e-3) and np.allclose(sp.v_N, v, atol=1e-3) and abs(dyaw) < 1e-3:
+        if (np.allclose(sp.p_N, p, rtol=1e-6, atol=1e-7) and np.allclose(sp.v_N, v, rtol=1e-6, atol=1e-7)
+                and abs(dyaw) < 1e-6):
             self._matched = sp  # the very object checked: a later arrival cannot slip in between
             return True
         return False

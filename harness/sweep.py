@@ -97,35 +97,23 @@ chi-square probability; set ``autopilot.flow_gate_probability`` etc. directly.
 WALL_CLOCK_FIGURES: tuple[str, ...] = ("wall_time_s", "realtime_factor", "run_wall_s")
 """Figures that measure the wall clock, not the flight: never compared between sweeps."""
 
-FLOAT_REL_TOL = 1e-3
-"""Relative tolerance of :func:`compare_rows` on float figures: floating-point noise only."""
-
-
 def compare_rows(a: dict, b: dict) -> list[str]:
     """Differences between two result rows of the same run id, e.g. the local and the Ray table.
 
     Embedded flights run in lockstep (``harness.fly._Lockstep``): a seed flies the same flight
-    every time. Identity, parameters, outcome, status, counts and check verdicts must be equal,
-    float figures equal to ``FLOAT_REL_TOL`` (NaN equals NaN), the wall-clock figures
-    (``WALL_CLOCK_FIGURES``) are skipped. The float tolerance is for rounding noise, not for
-    different flights: with every command and setpoint arriving on the same physics step (logged
-    and compared) and one BLAS thread, three concurrent flights of one seed still differed by
-    up to 1.1e-4 relative in the tracking RMS (micrometres on 7 mm) and 1e-6 in the odometry
-    figures, with every count, window and verdict equal: some library path rounds differently
-    from run to run and the closed loop carries it on. PX4 flights are not repeatable this way
-    (PX4 and its MAVSDK mission run on the wall clock).
+    every time, so every column must be equal (NaN equals NaN) but the wall-clock figures
+    (``WALL_CLOCK_FIGURES``). PX4 flights are not repeatable this way (PX4 and its MAVSDK mission
+    run on the wall clock); compare those by their spread, not with this.
     """
     bad = []
     for k in sorted(set(a) | set(b)):
         if k in WALL_CLOCK_FIGURES:
             continue
         va, vb = a.get(k), b.get(k)
-        if isinstance(va, float) and isinstance(vb, float):
-            if (math.isnan(va) and math.isnan(vb)) or abs(va - vb) <= FLOAT_REL_TOL * max(abs(va), abs(vb)):
-                continue
-        elif va == vb:
+        if isinstance(va, float) and isinstance(vb, float) and math.isnan(va) and math.isnan(vb):
             continue
-        bad.append(f"{k}: {va!r} != {vb!r}")
+        if va != vb:
+            bad.append(f"{k}: {va!r} != {vb!r}")
     return bad
 
 

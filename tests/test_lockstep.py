@@ -97,7 +97,15 @@ def test_advance_waits_for_the_setpoint_then_runs_whole_steps():
         with pytest.raises(MissionError, match="did not receive the mission's setpoint"):
             asyncio.run(ctx.sleep(0.05))
         assert th.steps == 13
-        ap.sp = SimpleNamespace(p_N=np.array([1.0, 2.0, -1.5]), v_N=np.array([0.5, 0.0, 0.0]), yaw_rad=np.pi / 2)
+        # the previous tick's setpoint, half a millimetre away (a ramp's first ticks move less), is
+        # not the one sent: which of the two is flown must not depend on timing
+        ap.sp = SimpleNamespace(p_N=np.array([1.0, 2.0005, -1.5]), v_N=np.array([0.5, 0.0, 0.0]), yaw_rad=np.pi / 2)
+        with pytest.raises(MissionError, match="did not receive the mission's setpoint"):
+            asyncio.run(ctx.sleep(0.05))
+        assert th.steps == 13
+        # float32 on the wire: the float32 of the mission's setpoint matches
+        ap.sp = SimpleNamespace(p_N=np.float32([1.0, 2.0, -1.5]).astype(float), v_N=np.array([0.5, 0.0, 0.0]),
+                                yaw_rad=float(np.float32(np.pi / 2)))
         asyncio.run(ctx.sleep(0.02))
         assert th.steps == 18
         # the setpoint in force is recorded at the new time

@@ -137,16 +137,14 @@ def tiny_local(tmp_path_factory):
     return path, run_sweep(path, workers=2, out=d / "out", progress=False)
 
 
-def test_compare_rows_is_exact_but_for_float_noise_and_the_wall_clock():
+def test_compare_rows_is_exact_but_for_the_wall_clock():
     row = {"run_id": "a", "outcome": "ok", "param.seed": 0, "sar.acceptance_rate": 0.5,
            "odometry.velocity_mae_m_s": 0.0123456789, "imaging.psf_3db_deg": float("nan"),
            "wall_time_s": 30.0, "realtime_factor": 0.7, "run_wall_s": 41.0}
     other = {**row, "wall_time_s": 55.0, "realtime_factor": 0.4, "run_wall_s": 70.0}
     assert compare_rows(row, other) == []
-    # rounding noise (1e-4 relative) passes; a different flight (0.5 %) does not
-    assert compare_rows(row, {**other, "odometry.velocity_mae_m_s": 0.0123469}) == []
-    moved = {**other, "odometry.velocity_mae_m_s": 0.0124}
-    assert compare_rows(row, moved) == ["odometry.velocity_mae_m_s: 0.0123456789 != 0.0124"]
+    moved = {**other, "odometry.velocity_mae_m_s": 0.0123456788}
+    assert compare_rows(row, moved) == ["odometry.velocity_mae_m_s: 0.0123456789 != 0.0123456788"]
     assert compare_rows(row, {**other, "param.seed": 1}) == ["param.seed: 0 != 1"]
     assert compare_rows(row, {k: v for k, v in row.items() if k != "sar.acceptance_rate"}) == \
         ["sar.acceptance_rate: 0.5 != None"]
@@ -193,8 +191,8 @@ def test_tiny_sweep_on_ray_gives_the_same_table(tiny_local, tmp_path):
     for r in res["rows"]:
         assert (tmp_path / "ray" / "runs" / r["run_id"] / "flight" / "report.json").is_file()
         assert (tmp_path / "ray" / "runs" / r["run_id"] / "stderr.log").is_file()
-    # Same seeds, same figures: embedded flights run in lockstep, so every column is equal (floats
-    # to 0.1 %: rounding noise) but the wall-clock ones (run_wall_s, wall_time_s, realtime_factor)
+    # Same seeds, same figures: embedded flights run in lockstep, so every column is equal, to the
+    # bit, but the wall-clock ones (run_wall_s, wall_time_s, realtime_factor)
     by_id = {r["run_id"]: r for r in local["rows"]}
     for r in res["rows"]:
         assert not compare_rows(by_id[r["run_id"]], r), f"{r['run_id']}: {compare_rows(by_id[r['run_id']], r)}"

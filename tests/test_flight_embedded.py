@@ -88,3 +88,20 @@ def test_truth_aided_yaw_rotation_turns_about_the_cg(tmp_path):
     report = fly(cfg)
     assert report["status"] == "completed", _failed(report)
     assert report["stability"]["hold_drift_m"] <= 0.1, report["stability"]
+
+
+def test_free_running_flight_still_flies(tmp_path):
+    """``lockstep=False`` (``uavsar fly --no-lockstep``): the simulation runs free, paced at
+    ``max_rtf``, and the mission streams its setpoints in wall time, as against PX4. A short
+    truth-aided lateral pass completes and keeps its velocity and stability checks."""
+    from harness.sim import AidingMode
+
+    cfg = FlyConfig(mission="lateral_pass", backend=Backend.EMBEDDED, out=tmp_path, seed=1, instance=INSTANCE,
+                    aiding=AidingMode.TRUTH, mission_params={"passes": 1, "leg_m": 0.8}, progress=False,
+                    max_rtf=2.0, log=False, images=0, lockstep=False)
+    report = fly(cfg)
+    assert report["status"] == "completed", _failed(report)
+    failed = {c["name"] for c in report["checks"] if not c["passed"]}
+    # one 0.8 m pass is too short for the synthetic-array acceptance check; the rest must hold
+    assert failed <= {"synthetic-array acceptance over the passes"}, _failed(report)
+    assert report["odometry"]["velocity_mae_m_s"] < 0.05

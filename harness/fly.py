@@ -170,7 +170,6 @@ class _Lockstep:
         self.sim, self.physics, self.ap, self.timeout_s = sim, physics, ap, timeout_s
         self.ctx = None
         self.marker_seen = 0
-        self.advances = 0
         self._matched = None
         self._dt = 1.0 / sim.config.physics_rate_hz
 
@@ -223,8 +222,7 @@ class _Lockstep:
         await self._until(self._holds_expected, "the autopilot did not receive the mission's setpoint")
         # fly exactly that setpoint until the next advance: a late repeat of the previous one from
         # MAVSDK's offboard thread must not overwrite it mid-step
-        if hasattr(self.ap, "latch_offboard_setpoint"):
-            self.ap.latch_offboard_setpoint(self._matched)
+        self.ap.latch_offboard_setpoint(self._matched)
         steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
         self.physics.grant(steps)
         await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
@@ -232,12 +230,11 @@ class _Lockstep:
         if face is not None:
             n = face.request_burst()
             await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
-        self.advances += 1
         # the setpoint in force, sampled at every clock step (holds and polls send nothing new;
         # the tracking figures interpolate the record)
         exp = self.ctx.expected_setpoint if self.ctx is not None else None
-        if exp is not None and (not self.ctx.setpoints or self.ctx.setpoints[-1][0] < self.ctx.now()):
-            self.ctx.setpoints.append((self.ctx.now(), exp[0], exp[1]))
+        if exp is not None:
+            self.ctx.record_setpoint(exp[0], exp[1])
 
 
 def _progress(cfg: FlyConfig):

@@ -111,6 +111,14 @@ class MissionContext:
     def now(self) -> float:
         return float(self.clock())
 
+    def record_setpoint(self, p: tuple, v: tuple) -> None:
+        """Record the setpoint in force now (replacing one recorded at this same time)."""
+        t = self.now()
+        if self.setpoints and self.setpoints[-1][0] == t:
+            self.setpoints[-1] = (t, p, v)
+        else:
+            self.setpoints.append((t, p, v))
+
     @property
     def lockstep(self) -> bool:
         return self.advance is not None
@@ -335,10 +343,7 @@ class OffboardFlight:
         """Lockstep: send the current target now and record it (the stream does neither)."""
         await self._send()
         self.ctx.expected_setpoint = (self.p, self.v, self.yaw_deg)
-        if not self.ctx.setpoints or self.ctx.setpoints[-1][0] != self.ctx.now():
-            self.ctx.setpoints.append((self.ctx.now(), self.p, self.v))
-        else:
-            self.ctx.setpoints[-1] = (self.ctx.now(), self.p, self.v)
+        self.ctx.record_setpoint(self.p, self.v)
 
     async def start(self, p_start: tuple[float, float, float]) -> None:
         self.p, self.v = p_start, (0.0, 0.0, 0.0)

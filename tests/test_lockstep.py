@@ -41,6 +41,7 @@ class FakeAutopilot:
 
     def __init__(self) -> None:
         self.sp = None
+        self.latched = None
         self.face = None
 
     def step(self, out):
@@ -51,6 +52,9 @@ class FakeAutopilot:
 
     def offboard_setpoint(self):
         return self.sp
+
+    def latch_offboard_setpoint(self, sp):
+        self.latched = sp
 
 
 def _wait_for(pred, timeout_s: float = 5.0) -> bool:

@@ -430,7 +430,8 @@ def _object_weights(p_N3: np.ndarray, cell_m: float) -> np.ndarray:
 def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams, solver: str,
                    rival_support: float | None = None) -> VelocityEstimate | None:
     """Hover: most ``|d|`` within ``k`` Doppler bins -> the least-squares fit of those points
-    (sub-bin, near 0), covariance ``(res/2)^2 (H^T H)^-1``.
+    (sub-bin, near 0); covariance by object as the consensus's (``object_covariance``; without it
+    ``(res/2)^2 (H^T H)^-1``).
 
     ``rival_support`` (a consensus's support: the object weights of its inliers whose residual is
     within ``zero_velocity_k`` resolutions) replaces "most" by "as many objects as that
@@ -447,21 +448,24 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     res = params.doppler_resolution_m_s
     near = np.abs(cloud.y_N) <= params.zero_velocity_k * res
     frac = float(near.mean())
-    if rival_support is not None:
-        w = cloud.w_N
-        if not (near.sum() >= params.min_inliers and np.sum(w[near]) >= params.ambiguity_support_ratio * rival_support):
-            return None
-        frac = float(np.sum(w[near]) / np.sum(w))
-    elif frac < params.zero_velocity_fraction:
-        # counted by object, not by detection: a person walking through the view is one compact
-        # cluster of 15-60 detections, the static scene is spread over many cells; without this a
-        # walker outnumbered the near-zero points, the consensus fit took over and, with the
-        # lateral axis poorly observed near the boresight, fitted 0.3 m/s of sideways velocity
-        # to the walker plus the static points at hover (PX4 hold, docs/px4.md)
-        w = cloud.w_N
-        frac = max(frac, float(np.sum(w[near]) / np.sum(w)))
-    if rival_support is None and (frac < params.zero_velocity_fraction or near.sum() < params.min_inliers):
+    w = cloud.w_N
+    frac_obj = float(np.sum(w[near]) / np.sum(w))
+    if near.sum() < params.min_inliers:
         return None
+    if rival_support is not None:
+        if np.sum(w[near]) < params.ambiguity_support_ratio * rival_support:
+            return None
+        frac = frac_obj
+    else:
+        # counted by object too, not by detection only: a person walking through the view is one
+        # compact cluster of 15-60 detections, the static scene is spread over many cells;
+        # without this a walker outnumbered the near-zero points, the consensus fit took over
+        # and, with the lateral axis poorly observed near the boresight, fitted 0.3 m/s of
+        # sideways velocity to the walker plus the static points at hover (PX4 hold, docs/px4.md)
+        if frac < params.zero_velocity_fraction:
+            frac = max(frac, frac_obj)
+        if frac < params.zero_velocity_fraction:
+            return None
     H = cloud.u_N3[near][:, :2] if planar else cloud.u_N3[near]
     lam, Q = np.linalg.eigh(H.T @ H)
     if not (np.all(np.isfinite(lam)) and lam[-1] > 0):

@@ -226,7 +226,7 @@ def synthesize_adc(
         order = np.argsort(d1 - d0, kind="stable")
         pos, amp, vel, psi = pos[order], amp[order], vel[order], psi[order]
         f_a = radar.chirp.start_freq_hz + radar.chirp.slope_hz_per_s * radar.chirp.adc_start_time_s
-        P_3VK, cyc_CTK = _carrier_phasors(arr, p_CT3, R_CT33, t_CT - t0_s, pos, vel, f_a / C_M_S)
+        P_3VK, path_ref_K, dpath_CTK = _carrier_phasors(arr, p_CT3, R_CT33, t_CT - t0_s, pos, vel, f_a / C_M_S)
 
         # amplitude from the radar equation at the frame's mid chirp (direction in the radar frame)
         mid = C // 2
@@ -240,30 +240,41 @@ def synthesize_adc(
         p_r = p_t_w * g * g * lam**2 * amp**2 / ((4 * np.pi) ** 3 * d_mid**4)
         a_K = (np.sqrt(p_r) * signal_scale(radar)).astype(np.float32)
 
-        adc = _beat_tones(radar, P_3VK=P_3VK, path_cyc_CTK=cyc_CTK, t_CT=t_CT, a_K=a_K, psi_K=psi, f_a=f_a,
+        adc = _beat_tones(radar, P_3VK=P_3VK, path_ref_K=path_ref_K, dpath_CTK=dpath_CTK, t_CT=t_CT, a_K=a_K, psi_K=psi, f_a=f_a,
                           tol_rad=impairments.migration_tolerance_rad)
 
     if impairments.phase_noise_rad_rms > 0:
         jitter = rng.normal(0.0, impairments.phase_noise_rad_rms, size=(C, T))
         adc *= np.exp(1j * np.repeat(jitter, Rn, axis=1)).astype(np.complex64)[:, :, None]
     if impairments.thermal_noise:
-        sigma = radar.rf.noise_rms_lsb
-        noise = rng.standard_normal((*adc.shape, 2), dtype=np.float32)
-        noise *= np.float32(sigma)
-        adc += noise.view(np.complex64)[..., 0]
+        adc += _thermal_noise(adc.shape, radar.rf.noise_rms_lsb, rng)
     saturated = 0
     if impairments.quantize:
         adc, saturated = quantize_int16(adc, radar.rf.adc_bits)
     return AdcFrame(radar.name, float(t0_s), adc, K, saturated)
 
 
-def _beat_tones(radar: RadarConfig, *, P_3VK, path_cyc_CTK, t_CT, a_K, psi_K, f_a: float, tol_rad: float) -> np.ndarray:
+def _thermal_noise(shape: tuple[int, ...], sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Complex white Gaussian noise, ``sigma`` rms per I and Q, complex64 of ``shape``.
+
+    Drawn by torch's generator seeded from ``rng`` (one draw of it per frame, so a run stays
+    reproducible from its seed): 1.2 against numpy's 2.4 ms for a front-radar frame on one core here.
+    """
+    import torch
+
+    gen = torch.Generator().manual_seed(int(rng.integers(2**63 - 1)))
+    noise = torch.randn((*shape, 2), generator=gen).mul_(float(sigma))
+    return noise.numpy().view(np.complex64)[..., 0]
+
+
+def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, psi_K, f_a: float,
+                tol_rad: float) -> np.ndarray:
     """``adc[c, v, n] = sum_k P[c, v, k] a_k exp(j (2 pi f_k(t_c) t_n + psi_k))`` with range migration.
 
     Each scatterer's beat frequency drifts linearly over the frame,
     ``f_k(t_c) = f_k + fdot_k (t_c - t_mid)``, ``fdot_k = S (d path_k / dt) / c`` (its two-way path
     rate), on top of ``f_k = S path_k / c + f_D,k`` at the frame's middle, with ``path = 2 d_t``
-    (TX-to-scatterer and back; ``path_cyc_CTK`` holds it in carrier wavelengths ``c / f_a``). The
+    (TX-to-scatterer and back: ``path_ref_K + dpath_CTK`` [m], as ``_carrier_phasors`` gives it). The
     scatterer's own phase ``psi_k`` is constant, so it rides on the tones (K, S) rather than on the
     carrier phasors (C, V, K). Scatterers are grouped by ``fdot``: one matrix product per group
     with the tones at the middle of the frame, then the group's drift applied as a (chirp, sample)
@@ -285,18 +296,21 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_cyc_CTK, t_CT, a_K, psi_K, f_
     slope = radar.chirp.slope_hz_per_s
     t_mid = t_CT.mean()
     dt_CT = t_CT - t_mid
-    lam_a = C_M_S / f_a
-    path_mid = lam_a * path_cyc_CTK.mean(axis=(0, 1))
+    path_mid = path_ref_K + dpath_CTK.mean(axis=(0, 1))
     span_s = t_CT[-1].mean() - t_CT[0].mean()
-    rate = lam_a * (path_cyc_CTK[-1].mean(axis=0) - path_cyc_CTK[0].mean(axis=0)) / span_s if C > 1 else np.zeros(K)
+    rate = (dpath_CTK[-1].mean(axis=0) - dpath_CTK[0].mean(axis=0)) / span_s if C > 1 else np.zeros(K)
     f_mid = slope * path_mid / C_M_S + rate * f_a / C_M_S
     fdot = slope * rate / C_M_S  # [Hz/s]
-    ph_KS = (2 * np.pi * np.outer(f_mid, t_n) + np.mod(psi_K, 2 * np.pi)[:, None]).astype(np.float32)
-    B_3KS = np.empty((3, K, S), dtype=np.float32)
-    np.cos(ph_KS, out=B_3KS[0])
-    np.sin(ph_KS, out=B_3KS[1])
-    B_3KS[:2] *= a_K[None, :, None]
-    np.add(B_3KS[0], B_3KS[1], out=B_3KS[2])
+
+    import torch  # MKL's sgemm: 9.0 against numpy's (OpenBLAS) 11.4 ms for the frame's products here
+
+    f32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
+    # tone phases in float32: at most S cycles, so ~3e-5 rad of rounding
+    ph_KS = torch.addcmul(f32(np.mod(psi_K, 2 * np.pi))[:, None], f32(2 * np.pi * f_mid)[:, None], f32(t_n)[None, :])
+    B = torch.empty((3, K, S))
+    torch.cos(ph_KS, out=B[0]).mul_(f32(a_K)[:, None])
+    torch.sin(ph_KS, out=B[1]).mul_(f32(a_K)[:, None])
+    torch.add(B[0], B[1], out=B[2])
     # contiguous groups (the caller sorted the scatterers by range rate) whose fdot spread w keeps
     # 2 pi (w / 2) max|dt| t_n[-1] <= tol
     reach = 2 * np.pi * np.abs(dt_CT).max() * t_n[-1]
@@ -308,90 +322,103 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_cyc_CTK, t_CT, a_K, psi_K, f_
         g = np.zeros(K, np.int64)
     starts = np.concatenate([[0], np.flatnonzero(np.diff(g)) + 1])
     bounds = list(zip(starts.tolist(), starts[1:].tolist() + [K]))
-    adc = np.zeros((C, V, S), dtype=np.complex64)
-    adc_CTRS = adc.reshape(C, T, V // T, S)
-    o_3VS = np.empty((3, CV, S), dtype=np.float32)
-    G_CTRS = np.empty((C, T, V // T, S), dtype=np.complex64)
-    G_VS = G_CTRS.reshape(CV, S)
-    corr = np.empty((C, T, S), dtype=np.complex64)
+    # accumulate real and imaginary parts apart (contiguous float32); a group's drift
+    # exp(j 2 pi fdot dt_c t_n) multiplies its (C, T, R, S) block, broadcast over the RX
+    acc = torch.zeros((2, C, T, V // T, S))
+    o = torch.empty((3, C, T, V // T, S))
+    dt_tn = f32(2 * np.pi * dt_CT[:, :, None, None] * t_n)  # (C, T, 1, S) [rad per Hz/s]
+    P_t = torch.from_numpy(P_3VK)
     for a, b in bounds:
-        np.matmul(P_3VK[:, :, a:b], B_3KS[:, a:b], out=o_3VS)
-        np.subtract(o_3VS[0], o_3VS[1], out=G_VS.real)
-        np.subtract(o_3VS[2], o_3VS[0], out=G_VS.imag)
-        G_VS.imag -= o_3VS[1]
+        torch.matmul(P_t[:, :, a:b], B[:, a:b], out=o.view(3, CV, S))
         fd = float(fdot[a:b].mean())
-        if fd != 0.0:
-            ph = (2 * np.pi * fd * dt_CT[:, :, None] * t_n[None, None, :]).astype(np.float32)  # (C, T, S)
-            np.cos(ph, out=corr.real)
-            np.sin(ph, out=corr.imag)
-            G_CTRS *= corr[:, :, None, :]
-        adc_CTRS += G_CTRS
+        if fd == 0.0:  # Re = o0 - o1, Im = o2 - o0 - o1
+            acc[0].add_(o[0]).sub_(o[1])
+            acc[1].add_(o[2]).sub_(o[0]).sub_(o[1])
+            continue
+        # (Re + j Im) (cr + j ci) with Re and Im as above, regrouped by o0, o1, o2
+        ph = dt_tn * fd
+        cr, ci = torch.cos(ph), torch.sin(ph)
+        cp, cm = cr + ci, cr - ci
+        acc[0].addcmul_(o[0], cp).addcmul_(o[1], cm, value=-1.0).addcmul_(o[2], ci, value=-1.0)
+        acc[1].addcmul_(o[0], cm, value=-1.0).addcmul_(o[1], cp, value=-1.0).addcmul_(o[2], cr)
+    adc = np.empty((C, V, S), dtype=np.complex64)
+    adc.real, adc.imag = acc[0].numpy().reshape(C, V, S), acc[1].numpy().reshape(C, V, S)
     return adc
 
 
 def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
     """Carrier phasors ``exp(j 2 pi path / lambda_a)`` for every (chirp, TX, RX, scatterer).
 
-    The TX-to-scatterer distance ``d_t`` is computed in float64; each RX path is written as
-    ``d_r = d_t + Delta_r`` with the exact identity
-    ``Delta_r = n / (d_t + d_r) = n / (2 d_t + Delta_r)``, ``n = |delta|^2 - 2 delta . w``,
-    ``delta = p_rx - p_tx``, ``w = s - p_tx``, solved with one fixed-point step from
-    ``Delta_r ~ n / (2 d_t)`` (error ~ ``Delta_r (|delta| / 2 d_t)^2``, under 10 um at 0.3 m) in
-    float32 (``Delta_r`` is at most the array size). The TX-and-back phase ``2 d_t / lambda_a``
-    (thousands of cycles) is reduced modulo one cycle in float64 (to [-1/2, 1/2]) before it meets
-    float32, so float32 only ever holds phases of a few radians (~1e-6 rad resolution).
+    Distances are written against a reference: the TX antenna ``p_ref`` at the middle chirp and the
+    scatterer ``s_ref`` at that time, ``g = s_ref - p_ref`` (float64, K values). At chirp time
+    ``tau`` from there, the TX at ``p_ref + q`` and the scatterer at ``s_ref + v tau``, so
+    ``w = s - p_tx = g + v tau - q`` and
+
+    * the TX-to-scatterer distance is ``d_t = |g| + D_t`` with the exact
+      ``D_t = n_t / (|g| + sqrt(|g|^2 + n_t))``, ``n_t = |w|^2 - |g|^2 = |v tau - q|^2 + 2 g . (v tau - q)``;
+    * each RX path ``d_r = d_t + D_r`` with the exact identity ``D_r = n_r / (2 d_t + D_r)``,
+      ``n_r = |delta|^2 - 2 delta . w``, ``delta = p_rx - p_tx``, solved with one fixed-point step
+      from ``D_r ~ n_r / (2 d_t)`` (error ~ ``D_r (|delta| / 2 d_t)^2``, under 10 um at 0.3 m).
+
+    ``n_t`` and ``n_r`` are sums of products of a (chirp, antenna) factor and a scatterer factor
+    (``tau``, ``q``, ``delta`` against ``g``, ``v``), so each is one small matrix product, for a
+    moving scene as for a static one. Everything per (chirp, antenna, scatterer) is float32 and
+    holds only the excursions ``D`` (centimetres: ``2 pi D / lambda`` is at most a few hundred
+    radians, ~2e-5 rad resolution); the large part ``2 |g| / lambda_a`` (thousands of cycles) is
+    reduced modulo one cycle in float64 on the K values. In the square root and the fixed point
+    the rounding only enters through a denominator ``~2 d``, relative 1e-7.
 
     Returns ``(cos, sin, cos + sin)`` of the phases (3, C*T*R, K) float32 (the real form that
-    ``_beat_tones``' three-product complex multiply wants) and the TX-and-back path in carrier
-    wavelengths ``2 d_t / lambda_a`` (C, T, K) float64.
-    All (C, T, R, K) passes run in place in the returned buffer.
+    ``_beat_tones``' three-product complex multiply wants), ``2 |g|`` (K,) float64 and the
+    TX-and-back excursion ``2 D_t`` (C, T, K) float32 [m]: the TX-and-back path is their sum.
+    The (C, T, R, K) passes run in torch on the returned buffer (fused multiply-add and
+    divide-add; its cos and sin take 1.3 ms against numpy's 1.9 for 1.6 M values on one core here).
     """
+    import torch
+
     C, T = p_CT3.shape[:2]
     K = pos.shape[0]
     Rn = arr.rx_pos_m.shape[0]
-    k_rad = np.float32(2 * np.pi * inv_lambda_a)
+    k_rad = 2 * np.pi * inv_lambda_a
     tx_W = p_CT3 + np.einsum("ctij,tj->cti", R_CT33, arr.tx_pos_m)  # (C, T, 3)
     rx_W = p_CT3[:, :, None, :] + np.einsum("ctij,rj->ctri", R_CT33, arr.rx_pos_m)  # (C, T, R, 3)
     delta = rx_W - tx_W[:, :, None, :]  # (C, T, R, 3), small
-    dd = np.einsum("ctri,ctri->ctr", delta, delta)
+    mid = C // 2
+    p_ref, tau = tx_W[mid, 0], dt_CT - dt_CT[mid, 0]  # (3,), (C, T)
+    g = pos + vel * dt_CT[mid, 0] - p_ref  # (K, 3)
+    g_abs = np.sqrt(np.einsum("ki,ki->k", g, g))
+    q = tx_W - p_ref  # (C, T, 3)
+    tq = tau[..., None] * q
+    # n_t = tau^2 |v|^2 - 2 tau v.q + |q|^2 + 2 tau g.v - 2 g.q
+    lhs_t = np.concatenate([tau[..., None] ** 2, -2.0 * tq, np.einsum("cti,cti->ct", q, q)[..., None],
+                            2.0 * tau[..., None], -2.0 * q], axis=-1).reshape(C * T, 9)
+    rhs_t = np.vstack([np.einsum("ki,ki->k", vel, vel)[None], vel.T, np.ones((1, K)),
+                       np.einsum("ki,ki->k", g, vel)[None], g.T])
+    # n_r = |delta|^2 + 2 delta.q - 2 delta.g - 2 tau delta.v
+    lhs_r = np.concatenate([(np.einsum("ctri,ctri->ctr", delta, delta)
+                             + 2.0 * np.einsum("ctri,cti->ctr", delta, q))[..., None],
+                            -2.0 * delta, -2.0 * tau[:, :, None, None] * delta], axis=-1).reshape(C * T * Rn, 7)
+    rhs_r = np.vstack([np.ones((1, K)), g.T, vel.T])
+
+    f32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
+    D_t = torch.matmul(f32(lhs_t), f32(rhs_t)).reshape(C, T, K)  # n_t, then D_t
+    root = torch.add(D_t, f32(g_abs**2)).clamp_(min=0.0).sqrt_().add_(f32(g_abs))  # |g| + d_t
+    D_t.div_(root)  # D_t [m]
+    two_d = torch.add(f32(2.0 * g_abs), D_t, alpha=2.0)[:, :, None, :]  # 2 d_t [m] (C, T, 1, K)
+    inv_2d = torch.reciprocal(two_d)
+    cyc = 2.0 * g_abs * inv_lambda_a  # 2 |g| / lambda_a [cycles], float64
+    base = torch.add(f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)[:, :, None, :]  # [rad]
+
     P_3CTRK = np.empty((3, C, T, Rn, K), dtype=np.float32)
-    kn = P_3CTRK[2]  # k n, then the phase, then cos + sin
-    if np.any(vel != 0.0):
-        w_CTK3 = pos[None, None] + dt_CT[:, :, None, None] * vel[None, None] - tx_W[:, :, None, :]
-        cyc = np.sqrt(np.einsum("ctki,ctki->ctk", w_CTK3, w_CTK3))  # d_t (C, T, K) float64
-        cyc *= 2.0 * inv_lambda_a  # 2 d_t / lambda_a [cycles]
-        np.matmul(delta.astype(np.float32), np.swapaxes(w_CTK3.astype(np.float32), -1, -2), out=kn)
-        kn *= -2 * k_rad
-        kn += (k_rad * dd.astype(np.float32))[..., None]
-    else:
-        # static scene: |s - p|^2 = |s|^2 - 2 p.s + |p|^2 as one augmented matrix product (float64:
-        # the cancellation error is ~1e-13 m^2 for coordinates of tens of metres, ~1e-13 m of d_t),
-        # scaled by (2 / lambda_a)^2 so that its square root is the TX-and-back path in cycles
-        lhs_d = np.concatenate([-2.0 * tx_W, np.einsum("cti,cti->ct", tx_W, tx_W)[..., None],
-                                np.ones((C, T, 1))], axis=-1).reshape(C * T, 5) * (2.0 * inv_lambda_a) ** 2
-        rhs_d = np.vstack([pos.T, np.ones((1, K)), np.einsum("ki,ki->k", pos, pos)[None, :]])
-        cyc = (lhs_d @ rhs_d).reshape(C, T, K)
-        np.maximum(cyc, 0.0, out=cyc)
-        np.sqrt(cyc, out=cyc)  # 2 d_t / lambda_a [cycles]
-        # k n = k (|delta|^2 + 2 delta . p_tx) - 2 k delta . s, one augmented matrix product
-        lhs = np.concatenate(
-            [-2.0 * delta, (dd + 2.0 * np.einsum("ctri,cti->ctr", delta, tx_W))[..., None]], axis=-1
-        ) * float(k_rad)
-        rhs = np.vstack([pos.T, np.ones((1, K))]).astype(np.float32)
-        np.matmul(lhs.astype(np.float32).reshape(-1, 4), rhs, out=kn.reshape(-1, K))
-    two_d = np.multiply(cyc, 1.0 / inv_lambda_a, out=np.empty((C, T, K), dtype=np.float32))[:, :, None, :]
-    inv_k2d = np.divide(np.float32(1.0) / k_rad, two_d)  # 1 / (k 2 d_t) (C, T, 1, K)
-    den = np.multiply(kn, inv_k2d, out=P_3CTRK[1])  # first step Delta_r, in metres (scratch)
-    den += two_d
-    np.divide(kn, den, out=kn)  # k Delta_r [rad]
-    # cycles of the TX-and-back path reduced to [-1/2, 1/2] in float64, then float32 radians
-    base = np.subtract(cyc, np.rint(cyc), out=inv_k2d.reshape(C, T, K))  # reuses the buffer
-    base *= np.float32(2 * np.pi)
-    kn += base[:, :, None, :]
-    np.cos(kn, out=P_3CTRK[0])
-    np.sin(kn, out=P_3CTRK[1])
-    np.add(P_3CTRK[0], P_3CTRK[1], out=kn)
-    return P_3CTRK.reshape(3, C * T * Rn, K), cyc
+    P = torch.from_numpy(P_3CTRK)
+    n_r = P[2]  # n_r, then the phase, then cos + sin
+    torch.matmul(f32(lhs_r), f32(rhs_r), out=n_r.view(C * T * Rn, K))
+    den = torch.addcmul(two_d, n_r, inv_2d, out=P[1])  # 2 d_t + D_r (first step) [m]
+    torch.addcdiv(base, n_r, den, value=k_rad, out=n_r)  # k (2 D_t + D_r) plus the reduced 2 |g| [rad]
+    torch.cos(n_r, out=P[0])
+    torch.sin(n_r, out=P[1])
+    torch.add(P[0], P[1], out=n_r)
+    return P_3CTRK.reshape(3, C * T * Rn, K), 2.0 * g_abs, D_t.mul_(2.0).numpy()
 
 
 def _floor_ghosts(pos, amp, vel, psi, p_radar, gain_db):

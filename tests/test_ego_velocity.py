@@ -500,6 +500,51 @@ def test_a_compact_walker_does_not_outvote_a_loosely_fitting_static_scene(solver
     assert wins[False] <= 5, wins  # the case is a real one: by detection the walker wins most draws
 
 
+def _split_scene(rng, v, v_movers, n_objects=6):
+    """Static objects and as many moving ones (a group of people), each a 2 cm cluster of 4
+    detections, spread over the view: the static ones fit ``v``, the movers fit ``v_movers``."""
+    u = lambda p: p / np.linalg.norm(p, axis=1, keepdims=True)  # noqa: E731
+    rows = []
+    for vel, side in ((v, -1), (v_movers, 1)):
+        for k in range(n_objects):  # 8 deg and 0.7 m apart: one object a 0.5 m cell
+            az = np.deg2rad(side * (10 + 8 * k + rng.uniform(-2, 2)))
+            c = (2.0 + 0.7 * k) * np.array([np.cos(az), np.sin(az), 0.0])
+            p = c + np.c_[rng.uniform(-0.01, 0.01, (4, 2)), np.zeros(4)]
+            rows.append(np.c_[p, -(u(p) @ vel) + rng.normal(0, 0.01, 4)])
+    return np.vstack(rows)
+
+
+def test_a_scene_split_between_two_motions_is_no_estimate_without_a_prior():
+    """Half the objects fit the vehicle's motion, half a walking group's: one frame cannot tell
+    which half is the world, so without a prior the frame is no estimate (``ambiguous``); the
+    previous frame's estimate as prior picks the vehicle's motion; ``reject_ambiguous=False``
+    returns one of the two motions as before."""
+    v, v_movers = np.array([0.2, 0.3, 0.0]), np.array([0.2, -1.0, 0.0])
+    for seed in range(5):
+        pts = _split_scene(np.random.default_rng(seed), v, v_movers)
+        est = estimate_ego_velocity(pts, EgoSolver.MLESAC_WLS_2D, PARAMS, np.random.default_rng(seed))
+        assert not est.valid and est.reason.startswith(EgoReason.AMBIGUOUS.value), (seed, est.reason, est.v_R_m_s)
+        assert "no prior" in est.reason
+        est = estimate_ego_velocity(pts, EgoSolver.MLESAC_WLS_2D, PARAMS, np.random.default_rng(seed), prior_v_R_m_s=v)
+        assert est.valid and np.linalg.norm(est.v_R_m_s[:2] - v[:2]) < 0.03, (seed, est.v_R_m_s)
+        loose = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, reject_ambiguous=False)
+        est = estimate_ego_velocity(pts, EgoSolver.MLESAC_WLS_2D, loose, np.random.default_rng(seed))
+        assert est.valid and min(np.linalg.norm(est.v_R_m_s[:2] - w[:2]) for w in (v, v_movers)) < 0.03
+
+
+@pytest.mark.parametrize("solver", [EgoSolver.MLESAC_WLS_2D, EgoSolver.MLESAC_WLS_GROUND])
+def test_a_walker_beside_a_static_scene_is_not_a_split(solver):
+    """The ambiguity test does not throw away ordinary frames: over 30 clouds of `make_test_cloud`
+    (a static scene, a walker, ghosts, 10 % spurious detections), no prior, every estimate valid and
+    within 0.05 m/s."""
+    rng = np.random.default_rng(11)
+    for i in range(30):
+        v = np.array(VELOCITIES[i % len(VELOCITIES)])
+        pts, _ = make_test_cloud(v, rng, n_static=60)
+        est = estimate_ego_velocity(pts, solver, PARAMS, np.random.default_rng(i), radar_height_m=1.5)
+        assert est.valid and np.linalg.norm(est.v_R_m_s[:2] - v[:2]) < 0.05, (i, est.reason, est.v_R_m_s)
+
+
 def _few_objects_ahead(rng, v):
     """A hold-like front cloud: 3-5 objects 2.5-4 m ahead within +/-17 deg, 3-5 detections each.
     Each object's Doppler has one error (~1 bin: its peak cell's quantisation and leakage), shared

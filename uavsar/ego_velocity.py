@@ -89,6 +89,7 @@ class EgoReason(str, Enum):
     NOT_FINITE = "not_finite"
     IMPLAUSIBLE_SPEED = "implausible_speed"
     TOO_UNCERTAIN = "too_uncertain"
+    AMBIGUOUS = "ambiguous"
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,13 @@ class EgoVelocityParams:
     ``ambiguity_separation_m_s`` (rms over the detections) with at least this
     fraction of its support makes the frame ambiguous: given ``prior_v_R_m_s`` (the previous
     frame's estimate) the well-supported motion closest to the prior wins."""
+    ambiguity_split_ratio: float = 0.5
+    ambiguity_min_own: float = 1.0
+    reject_ambiguous: bool = True
+    """An ambiguous frame without a prior is no estimate (``reason=ambiguous``): one frame cannot
+    tell the vehicle's motion from a walker's that explains nearly as much of the scene, and the
+    better-supported of the two was the walker's in about one benchmark trajectory in 20 (1.2 m/s
+    wrong, sent on as valid). False: the better-supported motion stands."""
     ground_vz_test_p: float = 0.001
     """`EgoSolver.MLESAC_WLS_GROUND` keeps its fitted v_z only if an F-test against the fit with
     v_z = 0 rejects v_z = 0 at this significance; otherwise it returns the v_z = 0 floor-aware fit."""
@@ -150,6 +158,7 @@ class EgoVelocityParams:
         for name in ("residual_threshold_m_s", "doppler_resolution_m_s", "mlesac_sigma_m_s",
                      "mlesac_threshold_m_s", "max_condition", "mlesac_outlier_span_m_s", "planar_vz_var_m2_s2",
                      "max_speed_m_s", "max_sigma_m_s", "ambiguity_separation_m_s", "ambiguity_support_ratio",
+                     "ambiguity_split_ratio", "ambiguity_min_own",
                      "ground_vz_test_p", "object_cell_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -198,6 +207,11 @@ class EgoVelocitySolver(Protocol):
 
 class NoConsensus(RuntimeError):
     """A robust solver found no model (turned into ``valid=False, reason=no_consensus``)."""
+
+
+class AmbiguousConsensus(NoConsensus):
+    """Two clearly different motions explain the cloud about equally and no prior chooses
+    (``valid=False, reason=ambiguous``)."""
 
 
 def _invalid(n_rows: int, reason: EgoReason, solver: str, detail: str = "", **kw) -> VelocityEstimate:
@@ -337,11 +351,12 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     doppler_gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
     rivals = (doppler_gap > params.ambiguity_separation_m_s) & (support >= params.ambiguity_support_ratio * support[best])
     if np.any(rivals) and prior is not None and np.all(np.isfinite(prior)):
-        # with a prior (the previous frame's estimate), take the well-supported motion closest to it;
-        # without one the best-supported motion stands (a single frame cannot tell them apart)
+        # with a prior (the previous frame's estimate), take the well-supported motion closest to it
         cand = np.flatnonzero(support >= params.ambiguity_support_ratio * support[best])
         best = int(cand[np.argmin(np.linalg.norm(v_Mk[cand] - np.asarray(prior, float)[: v_Mk.shape[1]], axis=1))])
         v = v_Mk[best]
+    elif np.any(rivals) and params.reject_ambiguous:
+        _reject_if_split(H, y, v, v_Mk[rivals], params, np.ones(n) if w_obj is None else w_obj)
     inl = np.abs(r_MN[best]) < thr
     for _ in range(params.n_refine):
         if inl.sum() < k:
@@ -359,6 +374,41 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     r = H @ v - y
     w = _cauchy_weights(r, inl, params)
     return v, inl, w
+
+
+def _reject_if_split(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.ndarray, params: EgoVelocityParams,
+                     w_N: np.ndarray) -> None:
+    """Raise `AmbiguousConsensus` when the best motion ``v`` and a well-supported rival split the scene.
+
+    Most rivals share the best's inliers and differ by a detection or two. A split is a rival whose
+    own part of the scene (the object weight of detections it explains and ``v`` does not) weighs
+    at least ``ambiguity_split_ratio`` of the best's own part and at least ``ambiguity_min_own``
+    objects: a walker's cloud against the static scene, one frame cannot tell which is the world.
+    The rival with the largest own part and ``v`` are each refitted on their inliers first (raw
+    minimal-sample hypotheses are noisy), and must still disagree by ``ambiguity_separation_m_s``.
+    """
+    thr = params.mlesac_threshold_m_s
+    in_RN = np.abs(rivals_Rk @ H.T - y[None, :]) < thr
+    in_b = np.abs(H @ v - y) < thr
+    j = int(np.argmax((in_RN & ~in_b) @ w_N))
+
+    def refit(u: np.ndarray) -> np.ndarray:
+        for _ in range(2):
+            inl = np.abs(H @ u - y) < thr
+            if inl.sum() <= H.shape[1]:
+                break
+            u = _lstsq(H[inl], y[inl])
+        return u
+
+    vb, vr = refit(v), refit(rivals_Rk[j])
+    if not np.sqrt(np.mean(((vr - vb) @ H.T) ** 2)) > params.ambiguity_separation_m_s:
+        return
+    in_b, in_r = np.abs(H @ vb - y) < thr, np.abs(H @ vr - y) < thr
+    own_b, own_r = float(w_N @ (in_b & ~in_r)), float(w_N @ (in_r & ~in_b))
+    if own_r >= params.ambiguity_split_ratio * own_b and own_r >= params.ambiguity_min_own:
+        raise AmbiguousConsensus(
+            f"motions {np.round(vb, 2).tolist()} and {np.round(vr, 2).tolist()} m/s each explain a part of the "
+            f"scene the other does not ({own_b:.1f} and {own_r:.1f} objects), no prior")
 
 
 @dataclass(frozen=True)
@@ -626,6 +676,8 @@ def estimate_ego_velocity(
                 v_k, inl, w = spec.core(H, y, params, rng, prior=prior, w_obj=w_obj)
             else:
                 v_k, inl, w = spec.core(H, y, params, rng)
+    except AmbiguousConsensus as e:
+        return _invalid(cloud.n_input, EgoReason.AMBIGUOUS, name, str(e))
     except (NoConsensus, np.linalg.LinAlgError) as e:
         zv = _zero_velocity(cloud, planar, params, name, rival_support=0.0) if spec.gate_r2 else None
         return zv if zv is not None else _invalid(cloud.n_input, EgoReason.NO_CONSENSUS, name, str(e))

@@ -56,7 +56,7 @@ from typing import Callable
 import numpy as np
 
 from harness.jsonio import jsonable
-from harness.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, radar_pose_W
+from harness.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, quat_mul_xyzw, radar_pose_W
 from uavsar.altimeter import AltimeterParams, AltitudeTracker
 from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, estimate_ego_velocity
 from uavsar.radar_config import RadarConfig, iwr1843, iwr6843_ods
@@ -475,13 +475,6 @@ def bench_odometry(
 # --------------------------------------------------------------------------------------------
 # real data
 # --------------------------------------------------------------------------------------------
-def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
 def strapdown_attitude(t_s: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, rest_s: float = 2.0):
     """IMU attitude ``R_WI`` (K, 3, 3) from gyro integration, and the at-rest gravity ``g_W`` (3,).
 
@@ -503,7 +496,7 @@ def strapdown_attitude(t_s: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.n
     q = np.empty((t.size, 4))
     q[0] = R0.as_quat()
     for k in range(t.size - 1):
-        q[k + 1] = _quat_mul_xyzw(q[k], dq[k])
+        q[k + 1] = quat_mul_xyzw(q[k], dq[k])
         q[k + 1] /= np.linalg.norm(q[k + 1])
     return Rotation.from_quat(q).as_matrix(), np.array([0.0, 0.0, np.linalg.norm(f_rest)])
 

@@ -153,6 +153,25 @@ def R_WF_from_R_NB(R_NB: np.ndarray) -> np.ndarray:
     return R_WN @ R_NB @ R_BF
 
 
+def quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a b`` of quaternions in scipy's x, y, z, w order (the rotation ``b`` first)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+Q_WN_XYZW: np.ndarray = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+"""``R_WN`` (NED -> ENU: 180 deg about the bisector of x and y) as a quaternion, x, y, z, w."""
+
+
+def q_WB_from_q_NB(q_NB_xyzw: np.ndarray) -> np.ndarray:
+    """`R_WB_from_R_NB` on quaternions (x, y, z, w): ``q_WB = q_WN q_NB``, normalised; one product,
+    for the per-physics-step pose history (scipy's matrix round trip cost ~150 us a step)."""
+    q = quat_mul_xyzw(Q_WN_XYZW, _check_quat(q_NB_xyzw, "q_NB_xyzw"))
+    return q / np.linalg.norm(q)
+
+
 def quat_xyzw_to_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
     """Reorder a quaternion from scipy's x, y, z, w (scalar last) to MAVLink's w, x, y, z."""
     q = _check_quat(q_xyzw, "q_xyzw")

@@ -12,7 +12,7 @@ from collections import deque
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from harness.frames import Mount, R_WB_from_R_NB, ned_to_enu, radar_pose_W
+from harness.frames import Mount, ned_to_enu, q_WB_from_q_NB, radar_pose_W
 
 
 class PoseHistoryError(ValueError):
@@ -41,8 +41,7 @@ class PoseHistory:
 
     def append_ned(self, t_s: float, p_N: np.ndarray, q_NB_xyzw: np.ndarray) -> None:
         """Append a truth state given in NED position and body FRD -> NED quaternion (x, y, z, w)."""
-        R_NB = Rotation.from_quat(np.asarray(q_NB_xyzw, float)).as_matrix()
-        self.append(t_s, ned_to_enu(np.asarray(p_N, float)), Rotation.from_matrix(R_WB_from_R_NB(R_NB)).as_quat())
+        self.append(t_s, ned_to_enu(np.asarray(p_N, float)), q_WB_from_q_NB(np.asarray(q_NB_xyzw, float)))
 
     def append(self, t_s: float, p_WB_W: np.ndarray, q_WB_xyzw: np.ndarray) -> None:
         p = np.asarray(p_WB_W, float).reshape(3)

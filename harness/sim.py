@@ -26,7 +26,6 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from harness.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, ned_to_enu, radar_pose_W, yaw_N_from_yaw_W
 from harness.pose_history import PoseHistory
@@ -180,10 +179,9 @@ class Simulation:
         return float(-(state or self._state).p_N[2])
 
     def _record_pose(self, s: VehicleState) -> None:
-        from harness.frames import R_WB_from_R_NB
+        from harness.frames import q_WB_from_q_NB
 
-        R_NB = Rotation.from_quat(s.q_NB).as_matrix()
-        self.history.append(s.t_s, self.p_W(s), Rotation.from_matrix(R_WB_from_R_NB(R_NB)).as_quat())
+        self.history.append(s.t_s, self.p_W(s), q_WB_from_q_NB(s.q_NB))
 
     # ---- stepping ----
     def step(self, motor_cmd: np.ndarray) -> SensorStep:

@@ -28,11 +28,14 @@ thermal noise ``k T_0 F f_s`` per complex sample, with the receiver gain set so 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import TYPE_CHECKING, Callable, Protocol
 
 import numpy as np
 
 from uavsar.radar_config import C_M_S, RadarConfig
+
+if TYPE_CHECKING:
+    import torch
 
 K_BOLTZMANN = 1.380649e-23
 T0_K = 290.0
@@ -254,6 +257,13 @@ def synthesize_adc(
     return AdcFrame(radar.name, float(t0_s), adc, K, saturated)
 
 
+def _f32(x: np.ndarray) -> torch.Tensor:
+    """A float32 torch tensor on ``x``'s data (a copy only when ``x`` is not contiguous float32)."""
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
 def _thermal_noise(shape: tuple[int, ...], sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Complex white Gaussian noise, ``sigma`` rms per I and Q, complex64 of ``shape``.
 
@@ -304,12 +314,11 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
 
     import torch  # MKL's sgemm: 9.0 against numpy's (OpenBLAS) 11.4 ms for the frame's products here
 
-    f32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
     # tone phases in float32: at most S cycles, so ~3e-5 rad of rounding
-    ph_KS = torch.addcmul(f32(np.mod(psi_K, 2 * np.pi))[:, None], f32(2 * np.pi * f_mid)[:, None], f32(t_n)[None, :])
+    ph_KS = torch.addcmul(_f32(np.mod(psi_K, 2 * np.pi))[:, None], _f32(2 * np.pi * f_mid)[:, None], _f32(t_n)[None, :])
     B = torch.empty((3, K, S))
-    torch.cos(ph_KS, out=B[0]).mul_(f32(a_K)[:, None])
-    torch.sin(ph_KS, out=B[1]).mul_(f32(a_K)[:, None])
+    torch.cos(ph_KS, out=B[0]).mul_(_f32(a_K)[:, None])
+    torch.sin(ph_KS, out=B[1]).mul_(_f32(a_K)[:, None])
     torch.add(B[0], B[1], out=B[2])
     # contiguous groups (the caller sorted the scatterers by range rate) whose fdot spread w keeps
     # 2 pi (w / 2) max|dt| t_n[-1] <= tol
@@ -326,7 +335,7 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
     # exp(j 2 pi fdot dt_c t_n) multiplies its (C, T, R, S) block, broadcast over the RX
     acc = torch.zeros((2, C, T, V // T, S))
     o = torch.empty((3, C, T, V // T, S))
-    dt_tn = f32(2 * np.pi * dt_CT[:, :, None, None] * t_n)  # (C, T, 1, S) [rad per Hz/s]
+    dt_tn = _f32(2 * np.pi * dt_CT[:, :, None, None] * t_n)  # (C, T, 1, S) [rad per Hz/s]
     P_t = torch.from_numpy(P_3VK)
     for a, b in bounds:
         torch.matmul(P_t[:, :, a:b], B[:, a:b], out=o.view(3, CV, S))
@@ -400,19 +409,18 @@ def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
                             -2.0 * delta, -2.0 * tau[:, :, None, None] * delta], axis=-1).reshape(C * T * Rn, 7)
     rhs_r = np.vstack([np.ones((1, K)), g.T, vel.T])
 
-    f32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))  # noqa: E731
-    D_t = torch.matmul(f32(lhs_t), f32(rhs_t)).reshape(C, T, K)  # n_t, then D_t
-    root = torch.add(D_t, f32(g_abs**2)).clamp_(min=0.0).sqrt_().add_(f32(g_abs))  # |g| + d_t
+    D_t = torch.matmul(_f32(lhs_t), _f32(rhs_t)).reshape(C, T, K)  # n_t, then D_t
+    root = torch.add(D_t, _f32(g_abs**2)).clamp_(min=0.0).sqrt_().add_(_f32(g_abs))  # |g| + d_t
     D_t.div_(root)  # D_t [m]
-    two_d = torch.add(f32(2.0 * g_abs), D_t, alpha=2.0)[:, :, None, :]  # 2 d_t [m] (C, T, 1, K)
+    two_d = torch.add(_f32(2.0 * g_abs), D_t, alpha=2.0)[:, :, None, :]  # 2 d_t [m] (C, T, 1, K)
     inv_2d = torch.reciprocal(two_d)
     cyc = 2.0 * g_abs * inv_lambda_a  # 2 |g| / lambda_a [cycles], float64
-    base = torch.add(f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)[:, :, None, :]  # [rad]
+    base = torch.add(_f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)[:, :, None, :]  # [rad]
 
     P_3CTRK = np.empty((3, C, T, Rn, K), dtype=np.float32)
     P = torch.from_numpy(P_3CTRK)
     n_r = P[2]  # n_r, then the phase, then cos + sin
-    torch.matmul(f32(lhs_r), f32(rhs_r), out=n_r.view(C * T * Rn, K))
+    torch.matmul(_f32(lhs_r), _f32(rhs_r), out=n_r.view(C * T * Rn, K))
     den = torch.addcmul(two_d, n_r, inv_2d, out=P[1])  # 2 d_t + D_r (first step) [m]
     torch.addcdiv(base, n_r, den, value=k_rad, out=n_r)  # k (2 D_t + D_r) plus the reduced 2 |g| [rad]
     torch.cos(n_r, out=P[0])

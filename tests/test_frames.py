@@ -88,3 +88,13 @@ def test_bad_input_is_a_clear_error():
         fr.Mount(p_BR_B=np.zeros(3), R_BR=np.diag([1.0, 1.0, -1.0]))
     with pytest.raises(fr.FrameError, match="batch shapes"):
         fr.radar_pose_W(np.zeros((2, 3)), np.tile(np.eye(3), (3, 1, 1)), fr.MOUNT_FORWARD)
+
+
+def test_q_WB_from_q_NB_is_R_WB_from_R_NB_on_quaternions():
+    """The one-product quaternion path the pose history uses equals the matrix path, for random
+    attitudes (as rotations: q and -q are one)."""
+    for q in Rotation.random(200, random_state=3).as_quat():
+        want = fr.R_WB_from_R_NB(Rotation.from_quat(q).as_matrix())
+        got = fr.q_WB_from_q_NB(q)
+        assert abs(np.linalg.norm(got) - 1.0) < 1e-12
+        assert np.allclose(Rotation.from_quat(got).as_matrix(), want, atol=1e-12)

@@ -136,7 +136,11 @@ class EgoVelocityParams:
     fraction of its support makes the frame ambiguous: given ``prior_v_R_m_s`` (the previous
     frame's estimate) the well-supported motion closest to the prior wins."""
     ambiguity_split_ratio: float = 0.5
+    """Without a prior, a rival whose own part of the scene (object weight of the detections it
+    explains and the best does not) is at least this fraction of the best's own part splits the
+    scene (see `_reject_if_split`)..."""
     ambiguity_min_own: float = 1.0
+    """...and at least this many objects (a detection or two of difference is no split)."""
     reject_ambiguous: bool = True
     """An ambiguous frame without a prior is no estimate (``reason=ambiguous``): one frame cannot
     tell the vehicle's motion from a walker's that explains nearly as much of the scene, and the

@@ -11,6 +11,7 @@ from hypothesis.extra.numpy import arrays
 
 from uavsar.ego_velocity import (
     BEST_SOLVER,
+    PAPER_SOLVER,
     SOLVERS,
     EgoReason,
     EgoSolver,
@@ -530,6 +531,25 @@ def test_a_scene_split_between_two_motions_is_no_estimate_without_a_prior():
         loose = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, reject_ambiguous=False)
         est = estimate_ego_velocity(pts, EgoSolver.MLESAC_WLS_2D, loose, np.random.default_rng(seed))
         assert est.valid and min(np.linalg.norm(est.v_R_m_s[:2] - w[:2]) for w in (v, v_movers)) < 0.03
+
+
+def test_the_paper_ransac_gets_the_split_test_as_a_gate():
+    """The paper's solver (sklearn's RANSAC, untouched) on the split scene: without a prior no
+    estimate (``ambiguous``); with the vehicle's motion as prior either that motion or no estimate
+    (``ambiguous``, or its R^2 gate), never the movers'; with the gate off a wrong motion goes out as
+    valid (its 0.15 m/s threshold takes a blend of the two, 0.5 m/s from both, in one draw)."""
+    v, v_movers = np.array([0.2, 0.3, 0.0]), np.array([0.2, -1.0, 0.0])
+    loose = EgoVelocityParams(doppler_resolution_m_s=RES_M_S, reject_ambiguous=False)
+    wrong = 0
+    for seed in range(5):
+        pts = _split_scene(np.random.default_rng(seed), v, v_movers)
+        est = estimate_ego_velocity(pts, PAPER_SOLVER, PARAMS, np.random.default_rng(seed))
+        assert not est.valid and est.reason.startswith(EgoReason.AMBIGUOUS.value), (seed, est.reason, est.v_R_m_s)
+        est = estimate_ego_velocity(pts, PAPER_SOLVER, PARAMS, np.random.default_rng(seed), prior_v_R_m_s=v)
+        assert not est.valid or np.linalg.norm(est.v_R_m_s[:2] - v[:2]) < 0.03, (seed, est.v_R_m_s)
+        est = estimate_ego_velocity(pts, PAPER_SOLVER, loose, np.random.default_rng(seed))
+        wrong += bool(est.valid and np.linalg.norm(est.v_R_m_s[:2] - v[:2]) > 0.1)
+    assert wrong >= 1, wrong
 
 
 @pytest.mark.parametrize("solver", [EgoSolver.MLESAC_WLS_2D, EgoSolver.MLESAC_WLS_GROUND])

@@ -138,14 +138,16 @@ class EgoVelocityParams:
     ambiguity_split_ratio: float = 0.5
     """Without a prior, a rival whose own part of the scene (object weight of the detections it
     explains and the best does not) is at least this fraction of the best's own part splits the
-    scene (see `_reject_if_split`)..."""
+    scene (see `_split_rival`)..."""
     ambiguity_min_own: float = 1.0
     """...and at least this many objects (a detection or two of difference is no split)."""
     reject_ambiguous: bool = True
     """An ambiguous frame without a prior is no estimate (``reason=ambiguous``): one frame cannot
     tell the vehicle's motion from a walker's that explains nearly as much of the scene, and the
     better-supported of the two was the walker's in about one benchmark trajectory in 20 (1.2 m/s
-    wrong, sent on as valid). False: the better-supported motion stands."""
+    wrong, sent on as valid). MLESAC tests it on its hypotheses; the paper's RANSAC gets the same
+    test as a gate on its consensus (with a prior, the consensus stands if it is the nearer of the
+    two). False: the better-supported motion stands."""
     ground_vz_test_p: float = 0.001
     """`EgoSolver.MLESAC_WLS_GROUND` keeps its fitted v_z only if an F-test against the fit with
     v_z = 0 rejects v_z = 0 at this significance; otherwise it returns the v_z = 0 floor-aware fit."""
@@ -317,6 +319,18 @@ def _mlesac_nll(r_MN: np.ndarray, params: EgoVelocityParams, gamma: float = 0.5,
     return -(ll.sum(axis=-1) if w_N is None else ll @ w_N)
 
 
+def _minimal_hypotheses(H: np.ndarray, y: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """``m`` motions ``v = H_m^{-1} y_m`` from minimal sets of ``k`` rows (batched solve; singular or
+    repeated-index sets, ``|det H_m| <= 1e-6``, dropped): (M', k)."""
+    n, k = H.shape
+    idx_Mk = rng.integers(0, n, size=(m, k))
+    A_Mkk, b_Mk = H[idx_Mk], y[idx_Mk]
+    good = np.abs(np.linalg.det(A_Mkk)) > 1e-6
+    if not np.any(good):
+        raise NoConsensus("every minimal sample is degenerate (directions nearly coplanar)")
+    return np.linalg.solve(A_Mkk[good], b_Mk[good][..., None])[..., 0]
+
+
 def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.random.Generator,
                prior: np.ndarray | None = None, w_obj: np.ndarray | None = None):
     """Minimal-sample MLESAC with vectorised scoring, local optimisation and Cauchy IRLS.
@@ -333,16 +347,7 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     object, not as its many detections); the refinement fits are unweighted by it.
     """
     n, k = H.shape
-    m = params.n_hypotheses
-    idx_Mk = rng.integers(0, n, size=(m, k))
-    A_Mkk = H[idx_Mk]
-    b_Mk = y[idx_Mk]
-    det = np.abs(np.linalg.det(A_Mkk))
-    good = det > 1e-6
-    if not np.any(good):
-        raise NoConsensus("every minimal sample is degenerate (directions nearly coplanar)")
-    A_Mkk, b_Mk = A_Mkk[good], b_Mk[good]
-    v_Mk = np.linalg.solve(A_Mkk, b_Mk[..., None])[..., 0]
+    v_Mk = _minimal_hypotheses(H, y, params.n_hypotheses, rng)
     r_MN = v_Mk @ H.T - y[None, :]
     best = int(np.argmin(_mlesac_nll(r_MN, params, w_N=w_obj)))
     v = v_Mk[best]
@@ -360,7 +365,9 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
         best = int(cand[np.argmin(np.linalg.norm(v_Mk[cand] - np.asarray(prior, float)[: v_Mk.shape[1]], axis=1))])
         v = v_Mk[best]
     elif np.any(rivals) and params.reject_ambiguous:
-        _reject_if_split(H, y, v, v_Mk[rivals], params, np.ones(n) if w_obj is None else w_obj)
+        split = _split_rival(H, y, v, v_Mk[rivals], params, np.ones(n) if w_obj is None else w_obj)
+        if split is not None:
+            raise AmbiguousConsensus(split[1] + ", no prior")
     inl = np.abs(r_MN[best]) < thr
     for _ in range(params.n_refine):
         if inl.sum() < k:
@@ -380,9 +387,9 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     return v, inl, w
 
 
-def _reject_if_split(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.ndarray, params: EgoVelocityParams,
-                     w_N: np.ndarray) -> None:
-    """Raise `AmbiguousConsensus` when the best motion ``v`` and a well-supported rival split the scene.
+def _split_rival(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.ndarray, params: EgoVelocityParams,
+                 w_N: np.ndarray) -> tuple[np.ndarray, str] | None:
+    """The rival motion that splits the scene with the best motion ``v``, and a description; or None.
 
     Most rivals share the best's inliers and differ by a detection or two. A split is a rival whose
     own part of the scene (the object weight of detections it explains and ``v`` does not) weighs
@@ -390,6 +397,7 @@ def _reject_if_split(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.
     objects: a walker's cloud against the static scene, one frame cannot tell which is the world.
     The rival with the largest own part and ``v`` are each refitted on their inliers first (raw
     minimal-sample hypotheses are noisy), and must still disagree by ``ambiguity_separation_m_s``.
+    "Explains": residual under ``mlesac_threshold_m_s``.
     """
     thr = params.mlesac_threshold_m_s
     in_RN = np.abs(rivals_Rk @ H.T - y[None, :]) < thr
@@ -406,13 +414,41 @@ def _reject_if_split(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.
 
     vb, vr = refit(v), refit(rivals_Rk[j])
     if not np.sqrt(np.mean(((vr - vb) @ H.T) ** 2)) > params.ambiguity_separation_m_s:
-        return
+        return None
     in_b, in_r = np.abs(H @ vb - y) < thr, np.abs(H @ vr - y) < thr
     own_b, own_r = float(w_N @ (in_b & ~in_r)), float(w_N @ (in_r & ~in_b))
     if own_r >= params.ambiguity_split_ratio * own_b and own_r >= params.ambiguity_min_own:
-        raise AmbiguousConsensus(
-            f"motions {np.round(vb, 2).tolist()} and {np.round(vr, 2).tolist()} m/s each explain a part of the "
-            f"scene the other does not ({own_b:.1f} and {own_r:.1f} objects), no prior")
+        return vr, (f"motions {np.round(vb, 2).tolist()} and {np.round(vr, 2).tolist()} m/s each explain a part of "
+                    f"the scene the other does not ({own_b:.1f} and {own_r:.1f} objects)")
+    return None
+
+
+def _split_gate(H: np.ndarray, y: np.ndarray, v: np.ndarray, params: EgoVelocityParams, rng: np.random.Generator,
+                w_N: np.ndarray, prior: np.ndarray | None) -> str | None:
+    """For a consensus found elsewhere (the paper's RANSAC): draw ``n_hypotheses`` minimal-sample
+    rivals (at least ``ambiguity_support_ratio`` of ``v``'s support, Doppler rms more than
+    ``ambiguity_separation_m_s`` away) and test them with `_split_rival`. Returns why the frame is
+    ambiguous, or None: no split, or a prior (``prior``) that is closer to ``v`` than to the rival."""
+    thr = params.mlesac_threshold_m_s
+    try:
+        v_Mk = _minimal_hypotheses(H, y, params.n_hypotheses, rng)
+    except NoConsensus:
+        return None
+    support = (np.abs(v_Mk @ H.T - y[None, :]) < thr) @ w_N
+    own = float((np.abs(H @ v - y) < thr) @ w_N)
+    gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
+    rivals = (gap > params.ambiguity_separation_m_s) & (support >= params.ambiguity_support_ratio * own)
+    if not np.any(rivals):
+        return None
+    split = _split_rival(H, y, v, v_Mk[rivals], params, w_N)
+    if split is None:
+        return None
+    if prior is not None and np.all(np.isfinite(prior)):
+        p = np.asarray(prior, float)[: H.shape[1]]
+        if np.linalg.norm(v - p) <= np.linalg.norm(split[0] - p):
+            return None
+        return split[1] + ", the prior is nearer the other"
+    return split[1] + ", no prior"
 
 
 @dataclass(frozen=True)
@@ -699,6 +735,12 @@ def estimate_ego_velocity(
         zv = _zero_velocity(cloud, planar, params, name, rival_support=float(np.sum(cloud.w_N[tight])))
         if zv is not None:
             return zv
+        if params.reject_ambiguous:  # the split test MLESAC does inside, on the paper's consensus
+            prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)
+            with np.errstate(all="ignore"):
+                why = _split_gate(H, y, v_k, params, rng, cloud.w_N, prior)
+            if why is not None:
+                return _invalid(cloud.n_input, EgoReason.AMBIGUOUS, name, why)
     n_in = int(inl.sum())
     ratio = n_in / n
     inliers = np.zeros(cloud.n_input, bool)

@@ -27,7 +27,7 @@ from enum import Enum
 
 import numpy as np
 
-from harness.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, ned_to_enu, radar_pose_W, yaw_N_from_yaw_W
+from harness.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, ned_to_enu, q_WB_from_q_NB, radar_pose_W, yaw_N_from_yaw_W
 from harness.pose_history import PoseHistory
 from harness.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
 from harness.vehicle import Vehicle, VehicleParams, VehicleState
@@ -179,8 +179,6 @@ class Simulation:
         return float(-(state or self._state).p_N[2])
 
     def _record_pose(self, s: VehicleState) -> None:
-        from harness.frames import q_WB_from_q_NB
-
         self.history.append(s.t_s, self.p_W(s), q_WB_from_q_NB(s.q_NB))
 
     # ---- stepping ----

@@ -354,18 +354,16 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     thr = params.mlesac_threshold_m_s
     # Ambiguity: a clearly different motion that explains nearly as many detections (e.g. a person
     # walking beside a wall seen head-on: the wall fits both, the walker tips the balance).
-    support = (np.abs(r_MN) < thr) @ (np.ones(n) if w_obj is None else w_obj)
-    # distinct = they disagree on the detections' Doppler (rms over all of them), not merely along a
-    # direction the geometry barely observes (that is the covariance's business)
-    doppler_gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
-    rivals = (doppler_gap > params.ambiguity_separation_m_s) & (support >= params.ambiguity_support_ratio * support[best])
+    w_N = np.ones(n) if w_obj is None else w_obj
+    support = (np.abs(r_MN) < thr) @ w_N
+    rivals = _rivals(H, v, v_Mk, support, support[best], params)
     if np.any(rivals) and prior is not None and np.all(np.isfinite(prior)):
         # with a prior (the previous frame's estimate), take the well-supported motion closest to it
         cand = np.flatnonzero(support >= params.ambiguity_support_ratio * support[best])
         best = int(cand[np.argmin(np.linalg.norm(v_Mk[cand] - np.asarray(prior, float)[: v_Mk.shape[1]], axis=1))])
         v = v_Mk[best]
     elif np.any(rivals) and params.reject_ambiguous:
-        split = _split_rival(H, y, v, v_Mk[rivals], params, np.ones(n) if w_obj is None else w_obj)
+        split = _split_rival(H, y, v, v_Mk[rivals], params, w_N)
         if split is not None:
             raise AmbiguousConsensus(split[1] + ", no prior")
     inl = np.abs(r_MN[best]) < thr
@@ -385,6 +383,16 @@ def mlesac_wls(H: np.ndarray, y: np.ndarray, params: EgoVelocityParams, rng: np.
     r = H @ v - y
     w = _cauchy_weights(r, inl, params)
     return v, inl, w
+
+
+def _rivals(H: np.ndarray, v: np.ndarray, v_Mk: np.ndarray, support_M: np.ndarray, support_v: float,
+            params: EgoVelocityParams) -> np.ndarray:
+    """Which hypotheses ``v_Mk`` rival ``v``: supported at least ``ambiguity_support_ratio`` as well
+    (``support_M`` against ``support_v``) and distinct, i.e. they disagree on the detections' Doppler
+    by more than ``ambiguity_separation_m_s`` rms over all of them, not merely along a direction the
+    geometry barely observes (that is the covariance's business)."""
+    gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
+    return (gap > params.ambiguity_separation_m_s) & (support_M >= params.ambiguity_support_ratio * support_v)
 
 
 def _split_rival(H: np.ndarray, y: np.ndarray, v: np.ndarray, rivals_Rk: np.ndarray, params: EgoVelocityParams,
@@ -435,9 +443,7 @@ def _split_gate(H: np.ndarray, y: np.ndarray, v: np.ndarray, params: EgoVelocity
     except NoConsensus:
         return None
     support = (np.abs(v_Mk @ H.T - y[None, :]) < thr) @ w_N
-    own = float((np.abs(H @ v - y) < thr) @ w_N)
-    gap = np.sqrt(np.mean(((v_Mk - v) @ H.T) ** 2, axis=1))
-    rivals = (gap > params.ambiguity_separation_m_s) & (support >= params.ambiguity_support_ratio * own)
+    rivals = _rivals(H, v, v_Mk, support, float((np.abs(H @ v - y) < thr) @ w_N), params)
     if not np.any(rivals):
         return None
     split = _split_rival(H, y, v, v_Mk[rivals], params, w_N)

@@ -138,6 +138,7 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
         "ms_per_frame_total": sum(per_frame.values()),
         "frame_period_ms": radar.frame.frame_period_s * 1e3,
         "emulator_preset": {"front_scatterers": sim.config.max_scatterers_front, "down_scatterers": sim.config.max_scatterers_down,
+                            "down_loops": sim._radar.emu_down.radar.frame.n_loops,
                             "visibility_refresh_frames": sim.config.visibility_refresh_frames},
         "target_realtime_factor": 5.0,
         "meets_target": bool(sim.t_s / wall >= 5.0),

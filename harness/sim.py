@@ -93,6 +93,11 @@ class SimConfig:
     """Keep each front ADC cube in the frame results (the synthetic array needs them)."""
     keep_down_adc_loops: int = 8
     """Keep the first loops of each down-radar cube in the frame results (for the flight log)."""
+    down_loops: int | None = None
+    """Chirp loops the down radar's emulator renders per frame. Default: the loops its consumers
+    read, no more: the altimeter's ``n_chirps`` and ``keep_down_adc_loops`` (8 of the preset's 100),
+    all of them with ``down_velocity`` (its Doppler needs the whole frame). The frame period and
+    chirp timing stay the preset's; a real IWR6843 can be configured so, too."""
     flow_min_distance_m: float = 0.1
     """Shortest range the flow conversion accepts [m] (a landed X500's down radar sees ~0.058 m)."""
     truth_range_min_m: float = 0.05
@@ -243,7 +248,7 @@ class _RadarPipeline:
         if cfg.aiding is AidingMode.EMULATED:
             scat = SceneScatterers(sim.scene, np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(9)[8]))
             self.emu_front = RadarEmulator(self.front, scat, rng_front, cfg.front_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_front, refresh_frames=cfg.visibility_refresh_frames))
-            self.emu_down = RadarEmulator(self.down, scat, rng_down, cfg.down_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_down, az_half_fov_deg=60.0, el_half_fov_deg=60.0, refresh_frames=cfg.visibility_refresh_frames))
+            self.emu_down = RadarEmulator(_with_loops(self.down, _down_loops(cfg, self.tracker.params)), scat, rng_down, cfg.down_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_down, az_half_fov_deg=60.0, el_half_fov_deg=60.0, refresh_frames=cfg.visibility_refresh_frames))
 
     def add_gyro(self, imu) -> None:
         self.integrator.add_gyro(imu.t_s, np.asarray(imu.gyro_B_rad_s))
@@ -371,6 +376,24 @@ class _RadarPipeline:
             altitude=alt, velocity=vel, truth_v_R_m_s=v_R_true, truth_range_m=float(rng_true),
             truth_v_B_m_s=v_B_true, process_ms=timings, note=note, down_adc=down_adc,
         )
+
+
+def _down_loops(cfg: SimConfig, altimeter) -> int | None:
+    """Loops of each down frame that anything reads (None: all of them); see ``SimConfig.down_loops``."""
+    if cfg.down_loops is not None:
+        return int(cfg.down_loops)
+    if cfg.down_velocity:
+        return None
+    return max(int(altimeter.n_chirps), int(cfg.keep_down_adc_loops), 1)
+
+
+def _with_loops(radar, n_loops: int | None):
+    """``radar`` with ``n_loops`` chirp loops per frame (same chirp, timing and frame period)."""
+    if n_loops is None or n_loops >= radar.frame.n_loops:
+        return radar
+    if n_loops < 1:
+        raise ValueError(f"down_loops must be >= 1, got {n_loops}")
+    return replace(radar, frame=replace(radar.frame, n_loops=int(n_loops)))
 
 
 def _spurious(rng: np.random.Generator, n: int, max_range_m: float, v_max_m_s: float) -> np.ndarray:

@@ -52,3 +52,28 @@ def test_down_radar_velocity_fused_into_the_front_estimate():
     assert v.valid and v.extra["sources"] == ["front", "down"], (v.reason, v.extra)
     assert np.linalg.norm(v.v_R_m_s - res.truth_v_R_m_s) < 0.05, (v.v_R_m_s, res.truth_v_R_m_s)
     assert "down_velocity_ms" in res.process_ms
+    assert sim._radar.emu_down.radar.frame.n_loops == sim._radar.down.frame.n_loops  # its Doppler needs them all
+
+
+def test_down_radar_renders_only_the_loops_its_consumers_read():
+    """Without `down_velocity` only the altimeter (its first ``n_chirps`` loops) and the flight
+    log (``keep_down_adc_loops``) read the down radar's cube: the emulator renders those 8 of the
+    preset's 100 loops, at the preset's chirp timing, and the altimeter on them still finds the
+    floor within 2 cm of the truth 1.5 m below (its range resolution is 4.3 cm)."""
+    sim = Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=1))
+    rp = sim._radar
+    assert rp.down.frame.n_loops == 100
+    assert rp.emu_down.radar.frame.n_loops == max(rp.tracker.params.n_chirps, sim.config.keep_down_adc_loops) == 8
+    assert rp.emu_down.radar.chirp == rp.down.chirp and rp.emu_down.radar.frame.frame_period_s == rp.down.frame.frame_period_s
+    hist = PoseHistory(horizon_s=1.0, rate_hz=250.0)
+    ts = np.arange(0.0, 0.6, 0.004)
+    for t in ts:
+        hist.append_ned(float(t), np.array([0.5, 0.3, -1.5]), np.array([0.0, 0.0, 0.0, 1.0]))
+    sim.history = hist
+    rp.integrator.add_gyro(ts, np.zeros((len(ts), 3)))
+    res = rp.process(0.2)
+    assert res.down_adc.shape == (8, rp.down.array.n_virtual, rp.down.chirp.n_samples)
+    assert res.altitude.valid, res.altitude
+    assert abs(res.altitude.range_m - res.truth_range_m) < 0.02, (res.altitude.range_m, res.truth_range_m)
+    full = Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=1, down_loops=100))
+    assert full._radar.emu_down.radar.frame.n_loops == 100

@@ -69,21 +69,42 @@ class SceneKind(str, Enum):
 
 @dataclass(frozen=True)
 class MaskRule:
-    """Mask = radar input ``>= threshold`` and within ``radius_m`` of a lidar point."""
+    """Mask = radar input ``>= threshold`` and within ``radius_m`` of a lidar point.
+
+    With ``surface_m`` the mask is the lidar's own surfaces instead: every cell within
+    ``surface_m`` of a lidar point that the radar lights (a point within ``radius_m`` of a cell
+    ``>= threshold``, `visible_lidar`), whatever that cell's own input.
+    """
 
     threshold: float
     radius_m: float
+    surface_m: float | None = None
 
     def __post_init__(self) -> None:
-        if not 0 <= self.threshold <= 1 or not self.radius_m > 0:
+        if not 0 <= self.threshold <= 1 or not self.radius_m > 0 or not (self.surface_m is None or self.surface_m > 0):
             raise DatasetError(f"bad mask rule {self}")
 
 
 class MaskPreset(Enum):
-    """The paper (>= 0.05 within 1 m) and the authors' reference code (>= 0.25 within 0.65 m)."""
+    """The paper (>= 0.05 within 1 m), the authors' reference code (>= 0.25 within 0.65 m), and
+    ``LIDAR_SURFACE`` (not the paper's): the cells within 0.15 m of a lidar point the paper's rule
+    calls lit. 0.15 m is half a cell's diagonal (0.136 m) plus a little of the lidar's 2 cm noise,
+    so a point marks its own cell and a neighbour it lies on the edge of. A network trained on it
+    draws the surfaces themselves rather than the lit blobs around them (docs/pointcloud.md)."""
 
     PAPER = MaskRule(0.05, 1.0)
     REFERENCE_CODE = MaskRule(0.25, 0.65)
+    LIDAR_SURFACE = MaskRule(0.05, 1.0, 0.15)
+
+
+def mask_preset(preset: MaskPreset | str) -> MaskPreset:
+    """A `MaskPreset` from itself or its name (``paper``, ``reference_code``, ``lidar_surface``)."""
+    if isinstance(preset, MaskPreset):
+        return preset
+    try:
+        return MaskPreset[str(preset).upper()]
+    except KeyError:
+        raise DatasetError(f"unknown mask preset {preset!r}; known: {', '.join(p.name.lower() for p in MaskPreset)}") from None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -208,13 +229,17 @@ def lidar_slice(points_L3: np.ndarray, grid: ModelGrid = MODEL_GRID, max_range_m
 
 
 def make_mask(input_XY: np.ndarray, lidar_P2: np.ndarray, rule: MaskRule, grid: ModelGrid = MODEL_GRID) -> np.ndarray:
-    """uint8 mask: cells with ``input >= rule.threshold`` whose centre is within ``rule.radius_m`` of a lidar point."""
+    """uint8 mask: cells with ``input >= rule.threshold`` whose centre is within ``rule.radius_m`` of a
+    lidar point; with ``rule.surface_m``, the cells within that of a lit lidar point (`MaskRule`)."""
     mask = np.zeros(grid.shape, dtype=np.uint8)
+    if rule.surface_m is not None:
+        lidar_P2, radius, lit = visible_lidar(input_XY, lidar_P2, rule, grid), rule.surface_m, True
+    else:
+        radius, lit = rule.radius_m, np.asarray(input_XY) >= rule.threshold
     if len(lidar_P2) == 0:
         return mask
-    d, _ = cKDTree(np.asarray(lidar_P2, float)).query(grid.centres_XY2().reshape(-1, 2), k=1, distance_upper_bound=rule.radius_m)
-    near = np.isfinite(d).reshape(grid.shape)
-    mask[(np.asarray(input_XY) >= rule.threshold) & near] = 1
+    d, _ = cKDTree(np.asarray(lidar_P2, float)).query(grid.centres_XY2().reshape(-1, 2), k=1, distance_upper_bound=radius)
+    mask[np.isfinite(d).reshape(grid.shape) & lit] = 1
     return mask
 
 
@@ -307,15 +332,11 @@ def build_dataset(
     n_scenes : randomised scenes, alternately ``LAB`` and ``ARENA``.
     scans_per_scene : consecutive 5-frame windows along each scene's pass.
     seed : master seed; scene ``i`` has seed `scene_seed_of` (seed, i).
-    preset : mask rule (`MaskPreset` or its name, ``"paper"`` / ``"reference_code"``).
+    preset : mask rule (`MaskPreset` or its name, ``"paper"`` / ``"reference_code"`` / ``"lidar_surface"``).
     val_fraction, test_fraction : scene fractions of the validation and test splits.
     progress : show a rich progress bar.
     """
-    if isinstance(preset, str):
-        try:
-            preset = MaskPreset[preset.upper()]
-        except KeyError:
-            raise DatasetError(f"unknown mask preset {preset!r}; known: {', '.join(p.name.lower() for p in MaskPreset)}") from None
+    preset = mask_preset(preset)
     if n_scenes < 3 or scans_per_scene < 1:
         raise DatasetError(f"need n_scenes >= 3 and scans_per_scene >= 1, got {n_scenes}, {scans_per_scene}")
     out = Path(out)
@@ -370,6 +391,33 @@ def _advance(bar, task, n: int):
     for k in range(n):
         yield k
         bar.advance(task)
+
+
+def relabel_dataset(src: Path | str, out: Path | str, preset: MaskPreset | str, *, progress: bool = True) -> dict:
+    """A copy of dataset ``src`` in ``out`` with every mask remade by ``preset``'s rule from the
+    stored radar inputs and lidar slices (nothing is emulated again: seconds, not the build's
+    minutes). Inputs, lidar, poses, scenes and splits are the source's; the manifest names the new
+    preset and its source. Returns the new manifest."""
+    preset = mask_preset(preset)
+    src, out = Path(src), Path(out)
+    if src.resolve() == out.resolve():
+        raise DatasetError(f"relabel writes a new dataset: --out must differ from the source {src}")
+    man = load_manifest(src)
+    out.mkdir(parents=True, exist_ok=True)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    with Progress(TextColumn("[bold]relabel[/]"), BarColumn(), MofNCompleteColumn(), disable=not progress) as bar:
+        for sc in bar.track(man["scenes"], description="scenes"):
+            with np.load(src / sc["shard"]) as z:
+                arrays = {k: z[k] for k in z.files}
+            x, o = arrays["input_NXY"], arrays["lidar_offsets_N1"]
+            arrays["mask_NXY"] = np.stack([make_mask(x[k], arrays["lidar_P2"][o[k]:o[k + 1]], preset.value) for k in range(len(x))])
+            tmp = out / (sc["shard"] + ".part.npz")
+            np.savez_compressed(tmp, **arrays)
+            tmp.replace(out / sc["shard"])  # a killed relabel leaves whole shards only
+    man = {**man, "preset": preset.name.lower(), "mask_rule": asdict(preset.value), "relabelled_from": str(src)}
+    (out / MANIFEST).write_text(json.dumps(man, indent=1))
+    return man
 
 
 def regenerate_sample(sample: dict, preset: MaskPreset = MaskPreset.PAPER) -> Scan:

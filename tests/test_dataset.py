@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from harness.dataset_cmd import (
-    MaskPreset, SceneKind, build_dataset, emulate_scan, lidar_slice, load_split, make_mask,
-    random_scene, regenerate_sample,
+    DatasetError, MaskPreset, SceneKind, build_dataset, emulate_scan, lidar_slice, load_split, make_mask,
+    random_scene, regenerate_sample, relabel_dataset, visible_lidar,
 )
 from radar_emulator.geometry import check_pose
 from radar_emulator.materials import BUILTIN_MATERIALS as MAT
@@ -52,6 +52,25 @@ def test_mask_matches_the_obvious_rule():
     ref = make_mask(x, lid, MaskPreset.REFERENCE_CODE.value)
     assert ref.sum() < m.sum()  # stricter threshold and radius
     assert not make_mask(x, np.zeros((0, 2)), rule).any()
+
+
+def test_lidar_surface_mask_marks_the_cells_of_lit_lidar_points_only():
+    """`MaskPreset.LIDAR_SURFACE`: the cells within 0.15 m of a lidar point that lies within 1 m of
+    a cell the radar lights >= 0.05, whatever those cells' own input; a lidar point far from
+    anything lit marks nothing."""
+    x = np.zeros(MODEL_GRID.shape, np.float32)
+    lit = (20, 64)  # one lit cell, 3.8 m ahead
+    x[lit] = 0.6
+    c = MODEL_GRID.centres_XY2()
+    near = c[lit] + [0.4, 0.05]   # 0.4 m from the lit cell: visible
+    far = c[lit] + [3.0, 2.0]     # 3.6 m from it: not
+    rule = MaskPreset.LIDAR_SURFACE.value
+    np.testing.assert_allclose(visible_lidar(x, np.array([near, far]), rule), [near], rtol=1e-6)
+    m = make_mask(x, np.array([near, far]), rule)
+    d = np.linalg.norm(c - near, axis=-1)
+    np.testing.assert_array_equal(m, (d <= 0.15).astype(np.uint8))
+    assert m.sum() >= 1 and m[lit] == 0  # the lit cell itself is 0.4 m off the surface
+    assert not make_mask(np.zeros_like(x), np.array([near]), rule).any()  # nothing lit, nothing seen
 
 
 def test_a_wall_ahead_is_found_by_lidar_radar_and_mask():
@@ -115,3 +134,22 @@ def test_bench_reports_every_key_on_a_tiny_dataset(tiny_dataset, tmp_path):
     assert r["scans"] == 1 and r["inference_ms"] > 0
     # the baseline at its validation threshold against the labels it contains: finite distances
     assert r["baseline_empty_scans"] == 0 and r["baseline_chamfer_mean_m"] >= 0
+
+
+def test_relabel_remakes_every_mask_from_the_stored_inputs_and_lidar(tiny_dataset, tmp_path):
+    src, _ = tiny_dataset
+    man = relabel_dataset(src, tmp_path / "surf", "lidar_surface", progress=False)
+    assert man["preset"] == "lidar_surface" and man["relabelled_from"] == str(src)
+    for split in ("train", "val", "test"):
+        x0, m0, lid0, rows0 = load_split(src, split)
+        x1, m1, lid1, rows1 = load_split(tmp_path / "surf", split)
+        np.testing.assert_array_equal(x0, x1)
+        assert rows0 == rows1 and all(np.array_equal(a, b) for a, b in zip(lid0, lid1))
+        for x, q, m in zip(x1, lid1, m1):
+            np.testing.assert_array_equal(m, make_mask(x, q, MaskPreset.LIDAR_SURFACE.value))
+    again = regenerate_sample(rows1[0], MaskPreset.LIDAR_SURFACE)
+    np.testing.assert_array_equal(again.mask_XY, m1[0])
+    with pytest.raises(DatasetError, match="must differ"):
+        relabel_dataset(src, src, "paper", progress=False)
+    with pytest.raises(DatasetError, match="unknown mask preset"):
+        relabel_dataset(src, tmp_path / "x", "nonsense", progress=False)

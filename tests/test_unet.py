@@ -104,6 +104,29 @@ def test_shipped_checkpoint_loads_and_is_small():
     assert pcm.meta["train_scans"] >= 213
 
 
+def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
+    """The shipped `LIDAR_SURFACE_CHECKPOINT` against the lit lidar (truth of the emulated scan
+    itself) on scenes no dataset build holds: nearer to it than the paper-mask model on every scan,
+    and within the paper's MHD target of 0.19 m on average. Measured on 12 such scans: 0.094-0.155 m
+    (paper-mask model 0.228-0.586 m)."""
+    from harness.dataset_cmd import MaskPreset, SceneKind, _scene_parts, emulate_scan, visible_lidar
+    from uavsar.pointcloud.infer import LIDAR_SURFACE_CHECKPOINT
+    from uavsar.pointcloud.metrics import modified_hausdorff_m
+
+    paper, surface = PointCloudModel(), PointCloudModel(LIDAR_SURFACE_CHECKPOINT)
+    assert surface.meta["mask_preset"] == "lidar_surface" and LIDAR_SURFACE_CHECKPOINT.stat().st_size <= 5 * 1024 * 1024
+    got = []
+    for scene_seed, kind in ((90003, SceneKind.LAB), (90004, SceneKind.ARENA)):
+        scene, pass_, scat = _scene_parts(scene_seed, kind)
+        for k in (1, 4):
+            s = emulate_scan(scene, pass_, scat, scene_seed, k, MaskPreset.PAPER.value)
+            truth = visible_lidar(s.input_XY, s.lidar_P2, MaskPreset.PAPER.value)
+            got.append([modified_hausdorff_m(m.points(s.input_XY), truth) for m in (paper, surface)])
+    got = np.array(got)
+    assert np.all(got[:, 1] < got[:, 0]), got
+    assert got[:, 1].mean() <= 0.19, got
+
+
 def test_inference_under_10_ms_on_one_thread():
     from harness.bench import one_core, time_ms
 

@@ -24,6 +24,11 @@ TRAIN_COMMAND = (
     "uavsar train --dataset runs/pc_dataset --out uavsar/models/unet.pt --epochs 20 --seed 0 --max-train-scans 213"
 )
 """The command that made the shipped checkpoint (after `DATASET_COMMAND`); see docs/pointcloud.md."""
+LIDAR_SURFACE_CHECKPOINT = DEFAULT_CHECKPOINT.with_name("unet_lidar_surface.pt")
+"""A second shipped checkpoint, trained on `MaskPreset.LIDAR_SURFACE` masks (the lit lidar surfaces
+rather than the paper's lit blobs): `PointCloudModel(LIDAR_SURFACE_CHECKPOINT)`. Made by
+``uavsar dataset relabel runs/pc_dataset --out runs/pc_dataset_surface`` then
+``uavsar train --dataset runs/pc_dataset_surface --out uavsar/models/unet_lidar_surface.pt --epochs 20 --seed 0 --max-train-scans 213``."""
 
 
 def check_input(x_XY: np.ndarray, grid: ModelGrid = MODEL_GRID) -> np.ndarray:

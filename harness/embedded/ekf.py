@@ -85,9 +85,14 @@ __all__ = [
 
 GRAVITY_M_S2 = 9.80665
 """Standard gravity [m/s^2] (the same ``g0`` as :mod:`harness.vehicle`)."""
+_GRAVITY_N = np.array([0.0, 0.0, GRAVITY_M_S2])
 
 N_ERR = 15
 _P, _V, _TH, _BG, _BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+_DIAG = np.diag_indices(N_ERR)
+_PV_DIAG = (np.arange(0, 3), np.arange(3, 6))      # d p / d v: I dt
+_THBG_DIAG = (np.arange(6, 9), np.arange(9, 12))   # d theta / d b_g: -I dt
+_I3 = np.eye(3)
 
 
 class EkfError(ValueError):
@@ -124,6 +129,11 @@ def quat_exp(theta: np.ndarray) -> np.ndarray:
     """Rotation vector (..., 3) [rad] to a unit quaternion (..., 4), **x, y, z, w**:
     ``Exp(theta) = (sin(|theta|/2) theta/|theta|, cos(|theta|/2))``."""
     th = np.asarray(theta, float)
+    if th.shape == (3,):  # the per-IMU-sample case, in scalars (a fifth of the array path's time)
+        x, y, z = th.tolist()
+        a1 = math.sqrt(x * x + y * y + z * z)
+        k1 = math.sin(0.5 * a1) / a1 if a1 > 1e-8 else 0.5 - a1 * a1 / 48.0
+        return np.array([k1 * x, k1 * y, k1 * z, math.cos(0.5 * a1)])
     a = np.linalg.norm(th, axis=-1, keepdims=True)
     half = 0.5 * a
     # sin(a/2)/a -> 1/2 - a^2/48 for small angles
@@ -133,7 +143,7 @@ def quat_exp(theta: np.ndarray) -> np.ndarray:
 
 def quat_to_R(q: np.ndarray) -> np.ndarray:
     """Unit quaternion **x, y, z, w** (4,) to the rotation matrix (3, 3)."""
-    x, y, z, w = q
+    x, y, z, w = np.asarray(q, float).tolist()
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -163,7 +173,8 @@ def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    x, y, z = np.asarray(v, float).tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _wrap_pi(a: float) -> float:
@@ -375,7 +386,18 @@ class Ekf:
         self._h_v = np.zeros((n_hist, 3))
         self._h_q = np.tile([0.0, 0.0, 0.0, 1.0], (n_hist, 1))
         self._h_i = 0
+        self._Phi = np.eye(N_ERR)  # the prediction's transition matrix, reused (see predict)
+        self._psd: tuple[EkfParams, np.ndarray] | None = None
         self.reset()
+
+    def _noise_psd(self) -> np.ndarray:
+        """Process noise densities on the error-state diagonal (15,): 0 for position, then
+        accelerometer, gyro, gyro-bias and accelerometer-bias random walks, squared."""
+        p = self.params
+        if self._psd is None or self._psd[0] is not p:  # params are replaced, never mutated
+            self._psd = (p, np.repeat([0.0, p.accel_noise_m_s2_rt_hz**2, p.gyro_noise_rad_s_rt_hz**2,
+                                       p.gyro_bias_rw_rad_s2_rt_hz**2, p.accel_bias_rw_m_s3_rt_hz**2], 3))
+        return self._psd[1]
 
     # ---------------------------------------------------------------- set-up
     def reset(self) -> None:
@@ -434,27 +456,23 @@ class Ekf:
             return
         if dt > 0.05:
             dt = 0.05  # a gap in IMU data: integrate no more than 50 ms blindly
-        p = self.params
         w = w_m - self.b_g
         f = f_m - self.b_a
         R = quat_to_R(self.q_NB)
-        a_N = R @ f + np.array([0.0, 0.0, GRAVITY_M_S2])
+        a_N = R @ f + _GRAVITY_N
         self.p_N = self.p_N + self.v_N * dt + 0.5 * a_N * dt * dt
         self.v_N = self.v_N + a_N * dt
-        q = quat_multiply(self.q_NB, quat_exp(w * dt))
-        self.q_NB = q / np.linalg.norm(q)
-        Phi = np.eye(N_ERR)
-        Phi[_P, _V] = np.eye(3) * dt
+        q = _qmul1(self.q_NB, quat_exp(w * dt))
+        self.q_NB = q / math.sqrt(float(q @ q))
+        # Phi = I + F dt: the constant blocks stay in one preallocated matrix, the rest is written over
+        Phi = self._Phi
+        Phi[_PV_DIAG] = dt
         Phi[_V, _TH] = -R @ _skew(f) * dt
         Phi[_V, _BA] = -R * dt
-        Phi[_TH, _TH] = np.eye(3) - _skew(w) * dt
-        Phi[_TH, _BG] = -np.eye(3) * dt
+        Phi[_TH, _TH] = _I3 - _skew(w) * dt
+        Phi[_THBG_DIAG] = -dt
         P = Phi @ self.P @ Phi.T
-        d = np.diag_indices(3)
-        P[3:6, 3:6][d] += p.accel_noise_m_s2_rt_hz**2 * dt
-        P[6:9, 6:9][d] += p.gyro_noise_rad_s_rt_hz**2 * dt
-        P[9:12, 9:12][d] += p.gyro_bias_rw_rad_s2_rt_hz**2 * dt
-        P[12:15, 12:15][d] += p.accel_bias_rw_m_s3_rt_hz**2 * dt
+        P[_DIAG] += self._noise_psd() * dt
         self.P = 0.5 * (P + P.T)
         self.t_s = float(t_s)
         self._push_history()

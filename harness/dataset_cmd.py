@@ -408,9 +408,12 @@ def relabel_dataset(src: Path | str, out: Path | str, preset: MaskPreset | str, 
 
     with Progress(TextColumn("[bold]relabel[/]"), BarColumn(), MofNCompleteColumn(), disable=not progress) as bar:
         for sc in bar.track(man["scenes"], description="scenes"):
-            with np.load(src / sc["shard"]) as z:
-                arrays = {k: z[k] for k in z.files}
-            x, o = arrays["input_NXY"], arrays["lidar_offsets_N1"]
+            try:
+                with np.load(src / sc["shard"]) as z:
+                    arrays = {k: z[k] for k in z.files}
+                x, o = arrays["input_NXY"], arrays["lidar_offsets_N1"]
+            except (OSError, ValueError, KeyError) as exc:
+                raise DatasetError(f"unreadable shard {src / sc['shard']}: {exc}") from exc
             arrays["mask_NXY"] = np.stack([make_mask(x[k], arrays["lidar_P2"][o[k]:o[k + 1]], preset.value) for k in range(len(x))])
             tmp = out / (sc["shard"] + ".part.npz")
             np.savez_compressed(tmp, **arrays)

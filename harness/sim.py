@@ -248,7 +248,11 @@ class _RadarPipeline:
         if cfg.aiding is AidingMode.EMULATED:
             scat = SceneScatterers(sim.scene, np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(9)[8]))
             self.emu_front = RadarEmulator(self.front, scat, rng_front, cfg.front_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_front, refresh_frames=cfg.visibility_refresh_frames))
-            self.emu_down = RadarEmulator(_with_loops(self.down, _down_loops(cfg, self.tracker.params)), scat, rng_down, cfg.down_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_down, az_half_fov_deg=60.0, el_half_fov_deg=60.0, refresh_frames=cfg.visibility_refresh_frames))
+            down_rendered = _with_loops(self.down, _down_loops(cfg, self.tracker.params))
+            if cfg.down_velocity and down_rendered.frame.n_loops != self.down.frame.n_loops:
+                raise ValueError(f"down_velocity needs all {self.down.frame.n_loops} loops of the down radar's frame, "
+                                 f"got down_loops={cfg.down_loops}")
+            self.emu_down = RadarEmulator(down_rendered, scat, rng_down, cfg.down_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_down, az_half_fov_deg=60.0, el_half_fov_deg=60.0, refresh_frames=cfg.visibility_refresh_frames))
 
     def add_gyro(self, imu) -> None:
         self.integrator.add_gyro(imu.t_s, np.asarray(imu.gyro_B_rad_s))
@@ -378,13 +382,13 @@ class _RadarPipeline:
         )
 
 
-def _down_loops(cfg: SimConfig, altimeter) -> int | None:
+def _down_loops(cfg: SimConfig, altimeter_params) -> int | None:
     """Loops of each down frame that anything reads (None: all of them); see ``SimConfig.down_loops``."""
     if cfg.down_loops is not None:
         return int(cfg.down_loops)
     if cfg.down_velocity:
         return None
-    return max(int(altimeter.n_chirps), int(cfg.keep_down_adc_loops), 1)
+    return max(int(altimeter_params.n_chirps), int(cfg.keep_down_adc_loops), 1)
 
 
 def _with_loops(radar, n_loops: int | None):

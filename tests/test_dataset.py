@@ -1,6 +1,7 @@
 """Dataset builder: randomised scenes, lidar truth slice, masks, shards + manifest, regeneration."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -153,3 +154,8 @@ def test_relabel_remakes_every_mask_from_the_stored_inputs_and_lidar(tiny_datase
         relabel_dataset(src, src, "paper", progress=False)
     with pytest.raises(DatasetError, match="unknown mask preset"):
         relabel_dataset(src, tmp_path / "x", "nonsense", progress=False)
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    (bad / rows1[0]["shard"]).write_bytes(b"not a shard")
+    with pytest.raises(DatasetError, match="unreadable shard"):
+        relabel_dataset(bad, tmp_path / "y", "paper", progress=False)

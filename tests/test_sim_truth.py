@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from harness.frames import MOUNT_FORWARD
 from harness.pose_history import PoseHistory
@@ -77,3 +78,7 @@ def test_down_radar_renders_only_the_loops_its_consumers_read():
     assert abs(res.altitude.range_m - res.truth_range_m) < 0.02, (res.altitude.range_m, res.truth_range_m)
     full = Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=1, down_loops=100))
     assert full._radar.emu_down.radar.frame.n_loops == 100
+    with pytest.raises(ValueError, match="down_velocity needs all 100 loops"):
+        Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=1, down_velocity=True, down_loops=8))
+    with pytest.raises(ValueError, match="down_loops must be >= 1"):
+        Simulation(SimConfig(aiding=AidingMode.EMULATED, seed=1, down_loops=0))

@@ -1,18 +1,18 @@
-"""``uavsar bench pointcloud``: the U-Net's point clouds against the lidar-derived truth on test scenes.
+"""``uavsar bench pointcloud``: the U-Net's point clouds against the lidar truth on test scenes.
 
-Truth of a scan is its label point cloud: the centres of the mask cells (the lidar slice where
-the radar lights a cell, `harness.dataset_cmd.make_mask`), on the same grid as the prediction: the
-set the network is trained to produce and, as we read the paper, what Table III compares against.
-On a shared grid an exact hit has distance 0, so MHD (a median) is 0 once half the cells are hit
-exactly. Two stricter truths are reported too: ``*_vs_visible_lidar`` (lidar slice points within
-the mask radius of a lit cell, at their continuous positions, `harness.dataset_cmd.visible_lidar`)
-and ``*_vs_lidar`` (the whole slice, including what no radar-only method can see: walls at grazing
-incidence, shadowed faces).
+Truth of a scan (the primary keys ``mhd_*_m``, ``chamfer_*_m``) is the issue's ground truth: the
+emulated lidar's slice ``-0.25 < z < 0.5`` m inside the radar's field of view (``|az| <= 75``
+deg, range <= 12.29 m, `harness.dataset_cmd.lidar_slice`), at the lidar's own positions. Two
+other truths are reported too: ``*_vs_visible_lidar``, the points of that slice within the mask
+radius of a cell the radar lights (`harness.dataset_cmd.visible_lidar`: it drops what no
+radar-only method can see, such as walls at grazing incidence), and ``*_vs_labels``, the mask
+cells the network is trained to produce (on the prediction's own grid an exact hit has distance
+0, so a median, MHD, is 0 once half the cells are hit: it cannot tell methods apart).
 
 The baseline without a model thresholds the normalised radar input; its threshold is chosen on
 the validation scenes (the one of ``BASELINE_THRESHOLDS`` with the lowest mean Chamfer distance to
-the labels), never on the test scenes. Scans where either cloud is empty have no distance; they
-are counted (``*empty_scans``) and left out of the statistics.
+the primary truth), never on the test scenes. Scans where either cloud is empty have no distance;
+they are counted (``*empty_scans``) and left out of the statistics.
 """
 
 from __future__ import annotations
@@ -36,21 +36,17 @@ def _distances(clouds: list[np.ndarray], truths: list[np.ndarray]) -> tuple[np.n
     return mhd, cd
 
 
-def _stats(prefix: str, mhd: np.ndarray, cd: np.ndarray) -> dict:
+def _stats(prefix: str, mhd: np.ndarray, cd: np.ndarray, suffix: str = "") -> dict:
     ok = np.isfinite(mhd) & np.isfinite(cd)
-    out = {f"{prefix}empty_scans": int(np.sum(~ok))}
+    out = {f"{prefix}empty_scans{suffix}": int(np.sum(~ok))}
     for name, v in (("mhd", mhd[ok]), ("chamfer", cd[ok])):
-        if v.size == 0:
-            out.update({f"{prefix}{name}_{s}_m": None for s in ("mean", "median", "p90")})
-            continue
-        out[f"{prefix}{name}_mean_m"] = float(v.mean())
-        out[f"{prefix}{name}_median_m"] = float(np.median(v))
-        out[f"{prefix}{name}_p90_m"] = float(np.percentile(v, 90))
+        for stat, fn in (("mean", np.mean), ("median", np.median), ("p90", lambda a: np.percentile(a, 90))):
+            out[f"{prefix}{name}_{stat}_m{suffix}"] = float(fn(v)) if v.size else None
     return out
 
 
 def choose_baseline_threshold(x_val: np.ndarray, truths: list[np.ndarray]) -> float:
-    """Threshold of ``BASELINE_THRESHOLDS`` with the lowest mean Chamfer distance on validation scans."""
+    """Threshold of ``BASELINE_THRESHOLDS`` with the lowest mean Chamfer distance to ``truths`` on validation scans."""
     best = (np.inf, BASELINE_THRESHOLDS[0])
     for th in BASELINE_THRESHOLDS:
         _, cd = _distances([threshold_points(x, th) for x in x_val], truths)
@@ -70,12 +66,13 @@ def bench_pointcloud(
 ) -> dict:
     """Point-cloud benchmark on the test split; returns one flat dict (see module docstring).
 
-    Keys: ``mhd_{mean,median,p90}_m``, ``chamfer_{mean,median,p90}_m``, the same with ``baseline_``,
-    ``*_vs_lidar`` and ``*_vs_visible_lidar`` means, ``truth_points_mean``, ``scans``, ``train_scans``, ``inference_ms`` (median of one scan's
-    ``PointCloudModel.points`` on one thread, p90 too), ``baseline_threshold``, ``empty_scans``,
-    ``targets`` and ``meets_targets`` (MHD and CD means within the targets, inference within 10 ms,
-    MHD no worse and CD lower than the baseline: against the labels both MHDs are often 0, see the
-    module docstring, so CD is the discriminating one).
+    Keys: ``mhd_{mean,median,p90}_m``, ``chamfer_{mean,median,p90}_m`` against the lidar slice,
+    the same with ``baseline_``, and all of them again with ``_vs_visible_lidar`` and
+    ``_vs_labels``; ``empty_scans*``, ``truth``, ``truth_points_mean``, ``label_points_mean``,
+    ``scans``, ``test_scenes``, ``train_scans``, ``inference_ms`` (median of one scan's
+    ``PointCloudModel.points`` on one thread, p90 too), ``baseline_threshold``, ``mask_preset``,
+    ``targets`` and ``meets_targets`` (against the lidar slice: MHD and CD means within the
+    targets and both below the baseline's, inference within 10 ms).
     """
     x_te, m_te, lid_te, rows = load_split(dataset_dir, "test")
     if len(rows) == 0:
@@ -85,25 +82,25 @@ def bench_pointcloud(
     model = PointCloudModel(checkpoint)
     rule = MaskPreset[load_manifest(dataset_dir)["preset"].upper()].value
     if baseline_threshold is None:
-        x_va, m_va, _, _ = load_split(dataset_dir, "val")
-        baseline_threshold = choose_baseline_threshold(x_va, [mask_to_points(m) for m in m_va]) if len(x_va) else 0.5
-    truths = [mask_to_points(m) for m in m_te]
+        x_va, _, lid_va, _ = load_split(dataset_dir, "val")
+        baseline_threshold = choose_baseline_threshold(x_va, [np.asarray(q, float) for q in lid_va]) if len(x_va) else 0.5
     with one_core():
         pred = [model.points(x) for x in x_te]
         t = time_ms(lambda: model.points(x_te[0]), timing_repeats, warmup=5)
     base = [threshold_points(x, baseline_threshold) for x in x_te]
+    truths = {
+        "": [np.asarray(q, float) for q in lid_te],
+        "_vs_visible_lidar": [visible_lidar(x, q, rule) for x, q in zip(x_te, lid_te)],
+        "_vs_labels": [mask_to_points(m) for m in m_te],
+    }
     out: dict = {}
-    out.update(_stats("", *_distances(pred, truths)))
-    out.update(_stats("baseline_", *_distances(base, truths)))
-    lid = [np.asarray(q, float) for q in lid_te]
-    vis = [visible_lidar(x, q, rule) for x, q in zip(x_te, lid_te)]
-    for prefix, clouds in (("", pred), ("baseline_", base)):
-        for tag, ref in (("lidar", lid), ("visible_lidar", vis)):
-            mhd, cd = _distances(clouds, ref)
-            out[f"{prefix}mhd_mean_m_vs_{tag}"] = float(np.nanmean(mhd)) if np.any(np.isfinite(mhd)) else None
-            out[f"{prefix}chamfer_mean_m_vs_{tag}"] = float(np.nanmean(cd)) if np.any(np.isfinite(cd)) else None
+    for suffix, ref in truths.items():
+        for prefix, clouds in (("", pred), ("baseline_", base)):
+            out.update(_stats(prefix, *_distances(clouds, ref), suffix))
     out.update({
-        "truth_points_mean": float(np.mean([len(q) for q in truths])),
+        "truth": "lidar slice -0.25 < z < 0.5 m, |azimuth| <= 75 deg, range <= 12.29 m",
+        "truth_points_mean": float(np.mean([len(q) for q in truths[""]])),
+        "label_points_mean": float(np.mean([len(q) for q in truths["_vs_labels"]])),
         "scans": int(len(rows)),
         "test_scenes": int(len({r["scene_index"] for r in rows})),
         "train_scans": int(model.meta.get("train_scans", -1)),
@@ -117,7 +114,7 @@ def bench_pointcloud(
     out["meets_targets"] = bool(
         out["mhd_mean_m"] is not None and out["mhd_mean_m"] <= TARGETS["mhd_mean_m"]
         and out["chamfer_mean_m"] <= TARGETS["chamfer_mean_m"] and out["inference_ms"] <= TARGETS["inference_ms"]
-        and out["baseline_mhd_mean_m"] is not None and out["mhd_mean_m"] <= out["baseline_mhd_mean_m"]
+        and out["baseline_mhd_mean_m"] is not None and out["mhd_mean_m"] < out["baseline_mhd_mean_m"]
         and out["chamfer_mean_m"] < out["baseline_chamfer_mean_m"]
     )
     return out

@@ -130,11 +130,15 @@ def test_bench_reports_every_key_on_a_tiny_dataset(tiny_dataset, tmp_path):
     ck = tmp_path / "u.pt"
     save_checkpoint(ck, UNet3(UNetConfig(base_channels=4)), {"threshold": 0.5, "train_scans": 0})
     r = bench_pointcloud(tiny_dataset[0], ck, timing_repeats=3)
-    keys = [f"{p}{m}_{s}_m" for p in ("", "baseline_") for m in ("mhd", "chamfer") for s in ("mean", "median", "p90")]
+    keys = [f"{p}{m}_{s}_m{t}" for p in ("", "baseline_") for m in ("mhd", "chamfer") for s in ("mean", "median", "p90")
+            for t in ("", "_vs_visible_lidar", "_vs_labels")]
     assert set(keys + ["scans", "train_scans", "inference_ms"]) <= set(r)
     assert r["scans"] == 1 and r["inference_ms"] > 0
-    # the baseline at its validation threshold against the labels it contains: finite distances
-    assert r["baseline_empty_scans"] == 0 and r["baseline_chamfer_mean_m"] >= 0
+    # the primary truth is the test scan's lidar slice itself, not its mask
+    _, m_te, lid_te, _ = load_split(tiny_dataset[0], "test")
+    assert r["truth_points_mean"] == len(lid_te[0]) and r["label_points_mean"] == int(m_te[0].sum())
+    # the baseline at its validation threshold: finite distances to the lidar
+    assert r["baseline_empty_scans"] == 0 and r["baseline_chamfer_mean_m"] > 0
 
 
 def test_relabel_remakes_every_mask_from_the_stored_inputs_and_lidar(tiny_dataset, tmp_path):

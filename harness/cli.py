@@ -136,6 +136,8 @@ def fly(
     lockstep: bool = typer.Option(True, help="Embedded: the simulation moves only while the mission waits "
                                              "(a seed flies the same flight every time); --no-lockstep: free-running."),
     instance: int = typer.Option(0, help="Instance id: MAVLink port 14540+i (and PX4's 4560+i, ...)."),
+    pointcloud: Optional[str] = typer.Option(None, help="U-Net checkpoint for the accepted windows' point clouds "
+                                                        "(default: the shipped one; 'none': skip them)."),
     json_out: bool = typer.Option(False, "--json", help="Print report.json to stdout."),
 ) -> None:
     """Fly a mission and write DIR/report.json, the flight log and PNGs. Exit 0: all checks pass; 1: a check failed."""
@@ -162,7 +164,8 @@ def fly(
     except ValueError as exc:
         _fail(str(exc))
     cfg = FlyConfig(mission=mission, backend=be, px4_path=px4, scene=scene, seed=seed, mission_params=params,
-                    out=out, aiding=aid, max_rtf=max_rtf, progress=True, instance=instance, lockstep=lockstep)
+                    out=out, aiding=aid, max_rtf=max_rtf, progress=True, instance=instance, lockstep=lockstep,
+                    pointcloud_checkpoint=pointcloud)
     try:
         report = run_fly(cfg)
     except FlightSetupError as exc:
@@ -171,8 +174,8 @@ def fly(
         emit_json(report)
     else:
         for c in report["checks"]:
-            mark = "PASS" if c["passed"] else "FAIL"
-            typer.echo(f"[{mark}] {c['name']}: {c['value']} {c['op']} {c['limit']}")
+            mark = "SKIP" if c.get("skipped") else "PASS" if c["passed"] else "FAIL"
+            typer.echo(f"[{mark}] {c['name']}: {c['value']} {c['op']} {c['limit']}" + (f" ({c['skipped']})" if c.get("skipped") else ""))
         typer.echo(f"report: {out / 'report.json'}  ({report['status']})")
     raise typer.Exit(EXIT_OK if report["passed"] else EXIT_CHECK_FAILED)
 

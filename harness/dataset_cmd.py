@@ -228,6 +228,12 @@ def lidar_slice(points_L3: np.ndarray, grid: ModelGrid = MODEL_GRID, max_range_m
     return q[grid.contains(q)].astype(np.float32)
 
 
+def lidar_truth(scene: Scene, p_WL_W: np.ndarray, R_WR: np.ndarray, t_s: float, rng: np.random.Generator) -> np.ndarray:
+    """The truth cloud of one synthetic-array scan: a `TRUTH_LIDAR` scan from ``p_WL_W`` (the
+    image frame's origin) in radar axes ``R_WR`` at scene time ``t_s``, cut to `lidar_slice`, (P, 2) [m]."""
+    return lidar_slice(scan(scene, p_WL_W, R_WR, t_s, rng, TRUTH_LIDAR))
+
+
 def make_mask(input_XY: np.ndarray, lidar_P2: np.ndarray, rule: MaskRule, grid: ModelGrid = MODEL_GRID) -> np.ndarray:
     """uint8 mask: cells with ``input >= rule.threshold`` whose centre is within ``rule.radius_m`` of a
     lidar point; with ``rule.surface_m``, the cells within that of a lit lidar point (`MaskRule`)."""
@@ -289,8 +295,7 @@ def emulate_scan(scene: Scene, pass_: dict, scat: SceneScatterers, scene_seed: i
     # lidar at the image-frame origin: radar pose at the first frame start + origin_R (radar axes)
     p0_W, _ = pose(np.array([t_win]))
     p_WL = p0_W[0] + R_WR @ ap.origin_R
-    pts_L = scan(scene, p_WL, R_WR, t_win + 0.5 * N_FRAMES * period, rng_lidar, TRUTH_LIDAR)
-    lid = lidar_slice(pts_L)
+    lid = lidar_truth(scene, p_WL, R_WR, t_win + 0.5 * N_FRAMES * period, rng_lidar)
     return Scan(x, make_mask(x, lid, rule), lid, p_WL, float(t_win))
 
 

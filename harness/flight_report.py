@@ -201,13 +201,15 @@ def estimate_at(rec: FlightRecord, t_s: np.ndarray) -> tuple[np.ndarray, np.ndar
     return v, A["est_q"][idx]
 
 
-def sar_windows(rec: FlightRecord, front_mount, radar, gate=None, n_frames: int = 5, image_fn=None) -> dict:
+def sar_windows(rec: FlightRecord, front_mount, radar, gate=None, n_frames: int = 5, image_fn=None,
+                on_accepted=None) -> dict:
     """Slide a window of ``n_frames`` consecutive radar frames over the passes; gate each.
 
     The element positions come from the autopilot's velocity (rotated into the front radar's
     frame with the autopilot's attitude). Returns counts over the passes and over their settled
     (constant-speed) parts, rejection reasons, and the accepted windows' images when
-    ``image_fn(aperture) -> image`` is given.
+    ``image_fn(aperture) -> image`` is given. ``on_accepted(t0_s, aperture)`` is called for every
+    accepted window with an aperture (the apertures themselves are not kept: megabytes each).
     """
     from uavsar.sar.gate import GatePreset, accept_window, gate_window
 
@@ -250,6 +252,8 @@ def sar_windows(rec: FlightRecord, front_mount, radar, gate=None, n_frames: int 
                                 "reasons": [getattr(r, "value", str(r)) for r in dec.reasons]})
         if dec.accepted and image_fn is not None and ap is not None:
             out["images"].append((float(w0), image_fn(ap)))
+        if dec.accepted and on_accepted is not None and ap is not None:
+            on_accepted(float(w0), ap)
     if out["windows"]:
         out["acceptance_rate"] = out["accepted"] / out["windows"]
     if out["settled_windows"]:
@@ -272,5 +276,8 @@ def evaluate_checks(report: dict, checks) -> list[dict]:
     for c in checks:
         v = lookup(report, c.figure)
         v = float(v) if isinstance(v, (int, float, np.floating, np.integer, bool)) else None
-        out.append({"name": c.name, "figure": c.figure, "value": v, "op": c.op, "limit": c.limit, "passed": c.passed(v)})
+        row = {"name": c.name, "figure": c.figure, "value": v, "op": c.op, "limit": c.limit, "passed": c.passed(v)}
+        if v is None and getattr(c, "when_present", False):
+            row.update(passed=True, skipped=f"{c.figure} absent")
+        out.append(row)
     return out

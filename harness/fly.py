@@ -62,6 +62,9 @@ class FlyConfig:
     """Record the flight to DIR/flight.mcap."""
     images: int = 8
     """How many accepted windows' range-angle images to draw."""
+    pointcloud_checkpoint: str | None = None
+    """U-Net checkpoint for the accepted windows' point clouds (None: the shipped default;
+    ``"none"``: no point clouds). See `harness.flight_pointcloud`."""
     ekf_overrides: tuple[tuple[str, float], ...] = ()
     """``(EkfParams field, value)`` pairs set on the embedded autopilot's EKF (sweeps)."""
     front_impairments: "Impairments | None" = None
@@ -435,8 +438,16 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
     from uavsar.sar.beamformers import BeamformerKind, make_beamformer
 
     das = make_beamformer(BeamformerKind.DAS_FAR_FIELD)  # aperture -> range-angle PolarImage
-    sar = sar_windows(rec, sim.config.front_mount, radar, image_fn=das)
+    clouds_fn, pc_note = _point_cloud_collector(cfg, radar)
+    sar = sar_windows(rec, sim.config.front_mount, radar, image_fn=das, on_accepted=clouds_fn)
     images = sar.pop("images")
+    imaging = {"accepted_windows_imaged": len(images), "beamformer": "das"}
+    clouds = []
+    if clouds_fn is None:
+        imaging["pointcloud"] = {"skipped": pc_note}
+    else:
+        imaging["pointcloud"], clouds = clouds_fn.evaluate(rec, sim.scene, sim.start_W, sim.config.front_mount, cfg.seed)
+        imaging["pointcloud"]["checkpoint"] = pc_note
     report = {
         "mission": cfg.mission,
         "backend": cfg.backend.value,
@@ -452,11 +463,12 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
         "stability": stability(rec),
         "odometry": odometry(rec),
         "sar": sar,
-        "imaging": {"accepted_windows_imaged": len(images), "beamformer": "das"},
+        "imaging": imaging,
         "events": [[float(t), str(e)] for t, e in events][:200],
         "faults": [asdict(f) for f in cfg.faults],
     }
     report["_images"] = images
+    report["_clouds"] = clouds
     checks = evaluate_checks(report, getattr(mission_mod, "CHECKS", ()))
     if status != "completed":
         checks.insert(0, {"name": "mission completed", "figure": "status", "value": None, "op": "==", "limit": None, "passed": False})
@@ -465,12 +477,30 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
     return report
 
 
+def _point_cloud_collector(cfg: FlyConfig, radar):
+    """The U-Net's collector for the accepted windows and the checkpoint's name, or None and why not
+    (``--no-pointcloud``, or no usable checkpoint: the flight's report says so and goes on)."""
+    if cfg.pointcloud_checkpoint == "none":
+        return None, "disabled"
+    from harness.flight_pointcloud import FlightPointClouds
+    from uavsar.pointcloud.infer import DEFAULT_CHECKPOINT, PointCloudModel
+    from uavsar.pointcloud.grid import PointCloudError
+
+    path = DEFAULT_CHECKPOINT if cfg.pointcloud_checkpoint is None else Path(cfg.pointcloud_checkpoint)
+    try:
+        model = PointCloudModel(path)
+    except PointCloudError as exc:
+        return None, str(exc)
+    return FlightPointClouds(radar, model), str(path)
+
+
 def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightRecord) -> None:
     from harness import fly_plots
 
     out = Path(cfg.out)
     images = report.pop("_images", [])
-    pngs = fly_plots.all_plots(out, report, sim, rec, images[: cfg.images])
+    clouds = report.pop("_clouds", [])
+    pngs = fly_plots.all_plots(out, report, sim, rec, images[: cfg.images], clouds)
     report["pngs"] = [str(p.name) for p in pngs]
     from harness.jsonio import jsonable
 

@@ -98,9 +98,37 @@ def window_images(out: Path, images) -> list[Path]:
     return paths
 
 
-def all_plots(out: Path, report: dict, sim, rec, images) -> list[Path]:
+def point_clouds(path: Path, report: dict, clouds, n: int = 4) -> Path:
+    """The U-Net's points of up to ``n`` windows (evenly spread) over the lidar truth, radar frame."""
+    pick = [clouds[i] for i in np.unique(np.round(np.linspace(0, len(clouds) - 1, min(n, len(clouds)))).astype(int))]
+    fig, axes = plt.subplots(1, len(pick), figsize=(4.2 * len(pick), 4.4), dpi=100, squeeze=False)
+    for ax, c in zip(axes[0], pick):
+        for pts, kw in ((c.lidar_Q2, dict(s=1, color="0.75", label="lidar slice")),
+                        (c.visible_Q2, dict(s=1, color="k", label="lit by the radar")),
+                        (c.points_P2, dict(s=8, color="tab:red", label="U-Net"))):
+            if len(pts):
+                ax.scatter(pts[:, 1], pts[:, 0], **kw)
+        ax.set_xlim(8, -8)  # y left positive, drawn to the left as seen from the radar
+        ax.set_ylim(0, 12.3)
+        ax.set_aspect("equal")
+        ax.set_xlabel("y [m] (+ left)")
+        ax.set_title(f"window at t={c.t0_s:.1f} s", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("x [m] (boresight)")
+    axes[0][0].legend(loc="upper left", fontsize=7, markerscale=4)
+    pc = report["imaging"]["pointcloud"]
+    fig.suptitle(f"point clouds of accepted windows: MHD {pc['mhd_mean_m']:.2f} m, CD {pc['chamfer_mean_m']:.2f} m against the "
+                 f"lidar slice ({pc['mhd_mean_m_vs_visible_lidar']:.2f} / {pc['chamfer_mean_m_vs_visible_lidar']:.2f} m "
+                 f"against its lit part), {pc['windows']} windows" if pc.get("mhd_mean_m") is not None else "point clouds", fontsize=9)
+    save_figure(fig, path)
+    return path
+
+
+def all_plots(out: Path, report: dict, sim, rec, images, clouds=()) -> list[Path]:
     out = Path(out)
     paths = [top_view(out / "top_view.png", sim, rec), velocity_altitude(out / "velocity_altitude.png", rec),
              acceptance_timeline(out / "acceptance_timeline.png", report, rec)]
     paths += window_images(out, images)
+    if clouds:
+        paths.append(point_clouds(out / "point_clouds.png", report, clouds))
     return paths

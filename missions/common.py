@@ -38,6 +38,9 @@ class Check:
     figure: str
     op: str
     limit: float
+    when_present: bool = False
+    """The check applies only where its figure exists (the point clouds need the U-Net's checkpoint):
+    an absent figure is reported as skipped, not failed."""
 
     def __post_init__(self) -> None:
         if self.op not in ("<=", ">=", "<", ">", "=="):

@@ -6,7 +6,11 @@ constant-velocity legs. The report's acceptance rate is counted over the ``pass`
 separately, over their ``settled`` (constant-speed) parts.
 
 Checks and limits (``CHECKS``): synthetic-array acceptance over the passes >= 0.5, autopilot
-velocity MAE against truth <= 0.05 m/s, altitude MAE <= 0.05 m, and the common stability checks.
+velocity MAE against truth <= 0.05 m/s, altitude MAE <= 0.05 m, the common stability checks,
+and, where the U-Net's checkpoint exists, the point clouds of the accepted windows within a mean
+MHD of 0.5 m of the lidar points the radar lights (the shipped model scores 0.33 on the dataset's
+unseen scenes, p90 of a scan 0.43; a window placed with a wrong velocity or a broken imaging
+chain scores 1 m and more).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ CHECKS = (
     Check("synthetic-array acceptance over the passes", "sar.acceptance_rate", ">=", 0.5),
     Check("autopilot velocity MAE", "odometry.velocity_mae_m_s", "<=", 0.05),
     Check("autopilot altitude MAE", "odometry.altitude_mae_m", "<=", 0.05),
+    Check("point-cloud MHD against the lit lidar", "imaging.pointcloud.mhd_mean_m_vs_visible_lidar", "<=", 0.5, when_present=True),
     *STABILITY_CHECKS,
 )
 

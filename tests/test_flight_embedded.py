@@ -54,6 +54,12 @@ def test_mission_flies_and_passes_its_checks(mission, tmp_path):
                 "stability", "odometry", "sar", "imaging", "checks"):
         assert key in on_disk, key
     assert on_disk["backend"] == "embedded" and on_disk["px4_version"] is None
+    if mission == "lateral_pass":
+        # the U-Net on the accepted windows, against the lidar from the true poses
+        pc = on_disk["imaging"]["pointcloud"]
+        assert pc["windows"] >= 5 and pc["empty_clouds"] == 0 and (tmp_path / "point_clouds.png").exists(), pc
+        row = next(c for c in on_disk["checks"] if c["figure"] == "imaging.pointcloud.mhd_mean_m_vs_visible_lidar")
+        assert row["passed"] and not row.get("skipped"), row
 
 
 @pytest.mark.parametrize(

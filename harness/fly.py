@@ -479,12 +479,12 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
 
 def _point_cloud_collector(cfg: FlyConfig, radar):
     """The U-Net's collector for the accepted windows and the checkpoint's name, or None and why not
-    (``--no-pointcloud``, or no usable checkpoint: the flight's report says so and goes on)."""
+    (``--pointcloud none``, or no usable checkpoint: the flight's report says so and goes on)."""
     if cfg.pointcloud_checkpoint == "none":
         return None, "disabled"
     from harness.flight_pointcloud import FlightPointClouds
-    from uavsar.pointcloud.infer import DEFAULT_CHECKPOINT, PointCloudModel
     from uavsar.pointcloud.grid import PointCloudError
+    from uavsar.pointcloud.infer import DEFAULT_CHECKPOINT, PointCloudModel
 
     path = DEFAULT_CHECKPOINT if cfg.pointcloud_checkpoint is None else Path(cfg.pointcloud_checkpoint)
     try:

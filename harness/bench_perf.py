@@ -4,7 +4,11 @@ A lateral pass is flown in simulation time on the embedded autopilot (no MAVLink
 process: the same setpoint profile as ``missions/lateral_pass.py``, fed straight to the
 commander), with both radars emulated, the estimators, the synthetic array (gate + delay-and-sum
 image of every accepted window) and the U-Net on each accepted window, all on one core. The
-result is the real-time factor and a per-stage breakdown in milliseconds per radar frame.
+result is the real-time factor and a per-stage breakdown in milliseconds per radar frame, and
+``front_chain_ms_per_frame``: the front radar's own chain (its emulation with visibility, the
+on-chip point cloud, ego-velocity, the synthetic array, the U-Net), whose ratio to the frame
+period, ``realtime_factor_bound_front_chain``, bounds the real-time factor even with the
+autopilot, the physics and the down radar free.
 """
 
 from __future__ import annotations
@@ -70,8 +74,8 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
         unet_note = ""
     except Exception as exc:  # a missing checkpoint is reported, not fatal for the timing
         unet, unet_note = None, f"U-Net not run: {exc}"
-    stages = {k: 0.0 for k in ("physics_and_sensors", "emulate", "altimeter", "pointcloud", "ego_velocity",
-                               "down_velocity", "autopilot", "synthetic_array", "unet")}
+    stages = {k: 0.0 for k in ("physics_and_sensors", "emulate_front", "emulate_down", "altimeter", "pointcloud",
+                               "ego_velocity", "down_velocity", "autopilot", "synthetic_array", "unet")}
     frames, windows, accepted = 0, 0, 0
     recent: list = []
     yaw = float(ap.odometry().euler_rad[2])
@@ -88,7 +92,7 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
             radar_ms = 0.0
             if out.radar is not None:
                 pm = out.radar.process_ms
-                for key, stage in (("emulate_ms", "emulate"), ("altimeter_ms", "altimeter"),
+                for key, stage in (("emulate_front_ms", "emulate_front"), ("emulate_down_ms", "emulate_down"), ("altimeter_ms", "altimeter"),
                                    ("pointcloud_ms", "pointcloud"), ("ego_velocity_ms", "ego_velocity"),
                                    ("down_velocity_ms", "down_velocity")):
                     stages[stage] += pm.get(key, 0.0) / 1e3
@@ -127,6 +131,7 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
         wall = time.perf_counter() - t_start
     n_frames = max(int(round(sim.t_s / radar.frame.frame_period_s)), 1)
     per_frame = {k: v * 1e3 / n_frames for k, v in stages.items()}
+    front_chain = sum(per_frame[k] for k in ("emulate_front", "pointcloud", "ego_velocity", "synthetic_array", "unet"))
     return {
         "realtime_factor_embedded": sim.t_s / wall,
         "sim_s": sim.t_s,
@@ -136,6 +141,10 @@ def bench_perf(sim_s: float = 30.0, seed: int = 0) -> dict:
         "accepted_windows": accepted,
         "ms_per_frame": per_frame,
         "ms_per_frame_total": sum(per_frame.values()),
+        # the front radar's chain: what the loop costs with the autopilot, the physics and the down
+        # radar free; 100 / it bounds the real-time factor of this design on this host
+        "front_chain_ms_per_frame": front_chain,
+        "realtime_factor_bound_front_chain": radar.frame.frame_period_s * 1e3 / front_chain if front_chain > 0 else None,
         "frame_period_ms": radar.frame.frame_period_s * 1e3,
         "emulator_preset": {"front_scatterers": sim.config.max_scatterers_front, "down_scatterers": sim.config.max_scatterers_down,
                             "down_loops": sim._radar.emu_down.radar.frame.n_loops,

@@ -333,8 +333,12 @@ class _RadarPipeline:
             fpose = sim.history.radar_pose_fn(cfg.front_mount)
             dpose = sim.history.radar_pose_fn(cfg.down_mount)
             ff: AdcFrame = self.emu_front.frame(fpose, t0)
+            t_front = time.perf_counter()
             df: AdcFrame = self.emu_down.frame(dpose, t0)
-            timings["emulate_ms"] = (time.perf_counter() - t) * 1e3
+            t_down = time.perf_counter()
+            timings["emulate_front_ms"] = (t_front - t) * 1e3
+            timings["emulate_down_ms"] = (t_down - t_front) * 1e3
+            timings["emulate_ms"] = (t_down - t) * 1e3
             t = time.perf_counter()
             alt = self.tracker.update(df.adc_CVS, t_mid) if df.adc_CVS is not None else None
             if df.adc_CVS is not None and cfg.keep_down_adc_loops > 0:

@@ -61,7 +61,8 @@ class FlyConfig:
     log: bool = True
     """Record the flight to DIR/flight.mcap."""
     images: int = 8
-    """How many accepted windows' range-angle images to draw."""
+    """How many accepted windows' range-angle images to draw one to a PNG (all of them are in
+    ``sar_windows_all.png``; 0: none at all)."""
     pointcloud_checkpoint: str | None = None
     """U-Net checkpoint for the accepted windows' point clouds (None: the shipped default;
     ``"none"``: no point clouds). See `harness.flight_pointcloud`."""
@@ -500,7 +501,7 @@ def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightReco
     out = Path(cfg.out)
     images = report.pop("_images", [])
     clouds = report.pop("_clouds", [])
-    pngs = fly_plots.all_plots(out, report, sim, rec, images[: cfg.images], clouds)
+    pngs = fly_plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
     report["pngs"] = [str(p.name) for p in pngs]
     from harness.jsonio import jsonable
 

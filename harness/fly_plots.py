@@ -98,6 +98,33 @@ def window_images(out: Path, images) -> list[Path]:
     return paths
 
 
+def window_mosaic(path: Path, images, tile_px: tuple[int, int] = (48, 64)) -> Path:
+    """Every accepted window's range-angle image in one PNG: a tile each (dB, its own 30th
+    percentile to its peak), in time order, labelled with the window's start."""
+    n = len(images)
+    cols = int(np.ceil(np.sqrt(n * tile_px[0] / tile_px[1])))
+    rows = int(np.ceil(n / cols))
+    th, tw = tile_px
+    mosaic = np.full((rows * (th + 2), cols * (tw + 2)), np.nan)
+    for k, (_, img) in enumerate(images):
+        db = 20 * np.log10(np.maximum(np.abs(img.img_RA), 1e-12))
+        ri = np.linspace(0, db.shape[0] - 1, th).astype(int)
+        ci = np.linspace(0, db.shape[1] - 1, tw).astype(int)
+        tile = db[np.ix_(ri[::-1], ci)]  # range up, as in the single-window PNGs
+        lo, hi = np.percentile(db, 30), db.max()
+        r, c = divmod(k, cols)
+        mosaic[r * (th + 2):r * (th + 2) + th, c * (tw + 2):c * (tw + 2) + tw] = np.clip((tile - lo) / max(hi - lo, 1e-9), 0, 1)
+    fig, ax = plt.subplots(figsize=(min(2 + 1.1 * cols, 24), min(1.2 + 0.85 * rows, 30)), dpi=90)
+    ax.imshow(mosaic, origin="upper", cmap="viridis", interpolation="nearest")
+    for k, (t0, _) in enumerate(images):
+        r, c = divmod(k, cols)
+        ax.text(c * (tw + 2) + 1, r * (th + 2) + 1, f"{t0:.1f}", color="w", fontsize=5, va="top")
+    ax.set_axis_off()
+    ax.set_title(f"all {n} accepted windows (range up, azimuth across; label: start [s])", fontsize=9)
+    save_figure(fig, path)
+    return path
+
+
 def point_clouds(path: Path, report: dict, clouds, n: int = 4) -> Path:
     """The U-Net's points of up to ``n`` windows (evenly spread) over the lidar truth, radar frame."""
     pick = [clouds[i] for i in np.unique(np.round(np.linspace(0, len(clouds) - 1, min(n, len(clouds)))).astype(int))]
@@ -124,11 +151,14 @@ def point_clouds(path: Path, report: dict, clouds, n: int = 4) -> Path:
     return path
 
 
-def all_plots(out: Path, report: dict, sim, rec, images, clouds=()) -> list[Path]:
+def all_plots(out: Path, report: dict, sim, rec, images, clouds=(), n_single: int = 8) -> list[Path]:
+    """Every PNG of a flight; ``images``: every accepted window's (the first ``n_single`` also drawn alone)."""
     out = Path(out)
     paths = [top_view(out / "top_view.png", sim, rec), velocity_altitude(out / "velocity_altitude.png", rec),
              acceptance_timeline(out / "acceptance_timeline.png", report, rec)]
-    paths += window_images(out, images)
+    paths += window_images(out, images[:n_single])
+    if images and n_single > 0:
+        paths.append(window_mosaic(out / "sar_windows_all.png", images))
     if clouds:
         paths.append(point_clouds(out / "point_clouds.png", report, clouds))
     return paths

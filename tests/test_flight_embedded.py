@@ -58,6 +58,8 @@ def test_mission_flies_and_passes_its_checks(mission, tmp_path):
         # the U-Net on the accepted windows, against the lidar from the true poses
         pc = on_disk["imaging"]["pointcloud"]
         assert pc["windows"] >= 5 and pc["empty_clouds"] == 0 and (tmp_path / "point_clouds.png").exists(), pc
+        # every accepted window's range-angle image (one mosaic), the first few also alone
+        assert (tmp_path / "sar_windows_all.png").exists() and len(list(tmp_path.glob("sar_window_*.png"))) == cfg.images
         row = next(c for c in on_disk["checks"] if c["figure"] == "imaging.pointcloud.mhd_mean_m_vs_visible_lidar")
         assert row["passed"] and not row.get("skipped"), row
 

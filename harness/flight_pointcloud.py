@@ -74,7 +74,7 @@ class FlightPointClouds:
             keep = np.unique(np.round(np.linspace(0, len(taken) - 1, self.max_windows)).astype(int))
             taken = [taken[i] for i in keep]
         out: dict = {"windows_taken": len(self._taken), "windows": len(taken), "spacing_s": self.spacing_s,
-                     "mask_preset": self.model.meta.get("mask_preset"), "empty_clouds": 0}
+                     "mask_preset": self.model.meta.get("mask_preset"), "empty_clouds": 0, "no_truth": []}
         A = rec.arrays()
         if not taken or A["truth_t"].size == 0:
             return out, []
@@ -87,7 +87,11 @@ class FlightPointClouds:
         clouds, d = [], {k: [] for k in ("mhd", "cd", "mhd_vis", "cd_vis")}
         for k, (t, x, pts, origin_R) in enumerate(taken):
             rng = np.random.default_rng([int(seed), 3000 + k])
-            lid = lidar_truth(scene, p_WR[k] + R_WR[k] @ origin_R, R_WR[k], t + 0.25, rng)
+            try:
+                lid = lidar_truth(scene, p_WR[k] + R_WR[k] @ origin_R, R_WR[k], t + 0.25, rng)
+            except ValueError as exc:  # a truth pose the lidar refuses (inside a solid, below the floor)
+                out["no_truth"].append(f"t={t:.2f} s: {exc}")
+                continue
             vis = visible_lidar(x, lid, rule)
             clouds.append(WindowCloud(t, x, pts, lid, vis))
             if len(pts) == 0:
@@ -103,5 +107,5 @@ class FlightPointClouds:
                 v = v[np.isfinite(v)]
                 out[f"{name}_mean_m{suffix}"] = float(v.mean()) if v.size else None
                 out[f"{name}_median_m{suffix}"] = float(np.median(v)) if v.size else None
-        out["points_mean"] = float(np.mean([len(c.points_P2) for c in clouds]))
+        out["points_mean"] = float(np.mean([len(c.points_P2) for c in clouds])) if clouds else None
         return out, clouds

@@ -64,6 +64,13 @@ def test_the_truth_is_the_lidar_at_the_window_origin_and_the_clouds_are_near_it(
     off, _ = fpc.evaluate(shifted, scene, start_W, MOUNT_FORWARD, seed=0)
     assert off["mhd_mean_m"] > figures["mhd_mean_m"] + 0.2, (off, figures)
 
+    # a truth pose the lidar cannot take (5 m below the floor): that window has no truth, no crash
+    buried = FlightRecord()
+    for t, p, v, q in zip(rec.truth_t_s, rec.truth_p_N, rec.truth_v_N, rec.truth_q_NB):
+        buried.add_truth(t, p + np.array([0.0, 0.0, 5.0]), v, q, False)
+    none, clouds = fpc.evaluate(buried, scene, start_W, MOUNT_FORWARD, seed=0)
+    assert clouds == [] and len(none["no_truth"]) == 1 and none["mhd_mean_m"] is None, none
+
 
 def test_max_windows_spreads_the_windows_evenly():
     scene, radar, ap, rec, start_W, _, _ = _window(90012, SceneKind.ARENA, 1.0)

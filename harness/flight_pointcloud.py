@@ -22,9 +22,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from harness.dataset_cmd import MaskPreset, lidar_truth, visible_lidar
-from harness.flight_report import FlightRecord
+from harness.flight_report import FlightRecord, truth_pose_at
 from harness.frames import Mount, R_WB_from_R_NB, ned_to_enu, radar_pose_W
 from uavsar.pointcloud.metrics import chamfer_distance_m, modified_hausdorff_m
+
+
+def evenly_spread(n_items: int, n: int) -> list[int]:
+    """Indices of at most ``n`` of ``n_items`` items, evenly spread, first and last included."""
+    if n_items <= n:
+        return list(range(n_items))
+    return np.unique(np.round(np.linspace(0, n_items - 1, n)).astype(int)).tolist()
 
 
 @dataclass(frozen=True)
@@ -69,19 +76,12 @@ class FlightPointClouds:
 
     def evaluate(self, rec: FlightRecord, scene, start_W: np.ndarray, mount: Mount, seed: int) -> tuple[dict, list[WindowCloud]]:
         """Figures over the windows taken (``windows`` 0 and no distances when none) and the windows."""
-        taken = self._taken
-        if len(taken) > self.max_windows:
-            keep = np.unique(np.round(np.linspace(0, len(taken) - 1, self.max_windows)).astype(int))
-            taken = [taken[i] for i in keep]
+        taken = [self._taken[i] for i in evenly_spread(len(self._taken), self.max_windows)]
         out: dict = {"windows_taken": len(self._taken), "windows": len(taken), "spacing_s": self.spacing_s,
                      "mask_preset": self.model.meta.get("mask_preset"), "empty_clouds": 0, "no_truth": []}
-        A = rec.arrays()
-        if not taken or A["truth_t"].size == 0:
+        if not taken or not rec.truth_t_s:
             return out, []
-        t0 = np.array([w[0] for w in taken])
-        t_tr = A["truth_t"]
-        p_N = np.stack([np.interp(t0, t_tr, A["truth_p"][:, k]) for k in range(3)], axis=-1)
-        q_NB = A["truth_q"][np.clip(np.searchsorted(t_tr, t0), 0, t_tr.size - 1)]
+        p_N, q_NB = truth_pose_at(rec, np.array([w[0] for w in taken]))
         p_WR, R_WR = radar_pose_W(ned_to_enu(p_N) + np.asarray(start_W, float), R_WB_from_R_NB(Rotation.from_quat(q_NB).as_matrix()), mount)
         rule = MaskPreset.PAPER.value
         clouds, d = [], {k: [] for k in ("mhd", "cd", "mhd_vis", "cd_vis")}

@@ -192,13 +192,22 @@ def odometry(rec: FlightRecord) -> dict:
     return out
 
 
+def _at(t: np.ndarray, x_T3: np.ndarray, q_T4: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A 3-vector series interpolated linearly at ``t_s`` and the quaternion sample at or after it."""
+    x = np.stack([np.interp(t_s, t, x_T3[:, k]) for k in range(3)], axis=-1)
+    return x, q_T4[np.clip(np.searchsorted(t, t_s), 0, t.size - 1)]
+
+
 def estimate_at(rec: FlightRecord, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The autopilot's velocity (NED) and attitude quaternion (x, y, z, w) at times ``t_s``."""
     A = rec.arrays()
-    te = A["est_t"]
-    v = np.stack([np.interp(t_s, te, A["est_v"][:, k]) for k in range(3)], axis=-1)
-    idx = np.clip(np.searchsorted(te, t_s), 0, te.size - 1)
-    return v, A["est_q"][idx]
+    return _at(A["est_t"], A["est_v"], A["est_q"], t_s)
+
+
+def truth_pose_at(rec: FlightRecord, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true position (NED) and attitude quaternion (x, y, z, w) at times ``t_s``."""
+    A = rec.arrays()
+    return _at(A["truth_t"], A["truth_p"], A["truth_q"], t_s)
 
 
 def sar_windows(rec: FlightRecord, front_mount, radar, gate=None, n_frames: int = 5, image_fn=None,
@@ -277,7 +286,7 @@ def evaluate_checks(report: dict, checks) -> list[dict]:
         v = lookup(report, c.figure)
         v = float(v) if isinstance(v, (int, float, np.floating, np.integer, bool)) else None
         row = {"name": c.name, "figure": c.figure, "value": v, "op": c.op, "limit": c.limit, "passed": c.passed(v)}
-        if v is None and getattr(c, "when_present", False):
+        if v is None and c.when_present:
             row.update(passed=True, skipped=f"{c.figure} absent")
         out.append(row)
     return out

@@ -83,11 +83,15 @@ def acceptance_timeline(path: Path, report: dict, rec) -> Path:
     return path
 
 
+def _db(img) -> np.ndarray:
+    """A range-angle image's magnitude in dB (floored at -240 dB)."""
+    return 20 * np.log10(np.maximum(np.abs(img.img_RA), 1e-12))
+
+
 def window_images(out: Path, images) -> list[Path]:
     paths = []
     for t0, img in images:
-        mag = np.abs(img.img_RA)
-        db = 20 * np.log10(np.maximum(mag, 1e-12))
+        db = _db(img)
         fig, ax = plt.subplots(figsize=(5, 4), dpi=100)
         ext = [np.degrees(img.angle_rad[0]), np.degrees(img.angle_rad[-1]), img.range_m[0], img.range_m[-1]]
         ax.imshow(db, origin="lower", aspect="auto", extent=ext, vmin=np.percentile(db, 30), cmap="viridis")
@@ -107,7 +111,7 @@ def window_mosaic(path: Path, images, tile_px: tuple[int, int] = (48, 64)) -> Pa
     th, tw = tile_px
     mosaic = np.full((rows * (th + 2), cols * (tw + 2)), np.nan)
     for k, (_, img) in enumerate(images):
-        db = 20 * np.log10(np.maximum(np.abs(img.img_RA), 1e-12))
+        db = _db(img)
         ri = np.linspace(0, db.shape[0] - 1, th).astype(int)
         ci = np.linspace(0, db.shape[1] - 1, tw).astype(int)
         tile = db[np.ix_(ri[::-1], ci)]  # range up, as in the single-window PNGs
@@ -127,7 +131,9 @@ def window_mosaic(path: Path, images, tile_px: tuple[int, int] = (48, 64)) -> Pa
 
 def point_clouds(path: Path, report: dict, clouds, n: int = 4) -> Path:
     """The U-Net's points of up to ``n`` windows (evenly spread) over the lidar truth, radar frame."""
-    pick = [clouds[i] for i in np.unique(np.round(np.linspace(0, len(clouds) - 1, min(n, len(clouds)))).astype(int))]
+    from harness.flight_pointcloud import evenly_spread
+
+    pick = [clouds[i] for i in evenly_spread(len(clouds), n)]
     fig, axes = plt.subplots(1, len(pick), figsize=(4.2 * len(pick), 4.4), dpi=100, squeeze=False)
     for ax, c in zip(axes[0], pick):
         for pts, kw in ((c.lidar_Q2, dict(s=1, color="0.75", label="lidar slice")),

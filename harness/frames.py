@@ -154,9 +154,10 @@ def R_WF_from_R_NB(R_NB: np.ndarray) -> np.ndarray:
 
 
 def quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a b`` of quaternions in scipy's x, y, z, w order (the rotation ``b`` first)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
+    """Hamilton product ``a b`` of quaternions (4,) in scipy's x, y, z, w order (the rotation ``b``
+    first), on Python floats (a per-IMU-sample cost in the EKF)."""
+    ax, ay, az, aw = np.asarray(a, float).tolist()
+    bx, by, bz, bw = np.asarray(b, float).tolist()
     return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 

@@ -317,8 +317,9 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
     # tone phases in float32: at most S cycles, so ~3e-5 rad of rounding
     ph_KS = torch.addcmul(_f32(np.mod(psi_K, 2 * np.pi))[:, None], _f32(2 * np.pi * f_mid)[:, None], _f32(t_n)[None, :])
     B = torch.empty((3, K, S))
-    torch.cos(ph_KS, out=B[0]).mul_(_f32(a_K)[:, None])
-    torch.sin(ph_KS, out=B[1]).mul_(_f32(a_K)[:, None])
+    a_t = _f32(a_K)[:, None]
+    torch.cos(ph_KS, out=B[0]).mul_(a_t)
+    torch.sin(ph_KS, out=B[1]).mul_(a_t)
     torch.add(B[0], B[1], out=B[2])
     # contiguous groups (the caller sorted the scatterers by range rate) whose fdot spread w keeps
     # 2 pi (w / 2) max|dt| t_n[-1] <= tol

@@ -694,6 +694,7 @@ def estimate_ego_velocity(
     y = cloud.y_N
     n = H.shape[0]
     w_obj = cloud.w_N if params.object_votes else None
+    prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)
     try:
         with np.errstate(all="ignore"):
             if spec.ground:
@@ -704,7 +705,6 @@ def estimate_ego_velocity(
                 # kept only when an F-test says its v_z explains the Doppler significantly better
                 # than the same floor-aware model with v_z = 0 (a climb or descent: floor returns
                 # the level model cannot fit)
-                prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)
                 H, v_k, inl, w, cost3 = _ground_fit(H_all, owner, y, params, rng, prior, w_obj=w_obj)
                 try:  # nested: the same consensus, refitted with v_z = 0
                     fit2 = _ground_fit(H_all[:, :2], owner, y, params, rng, None, start=v_k[:2])
@@ -718,8 +718,7 @@ def estimate_ego_velocity(
                         planar = True
                         name = f"{key.value}:level"
             elif spec.core is mlesac_wls:
-                prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)[: H.shape[1]]
-                v_k, inl, w = spec.core(H, y, params, rng, prior=prior, w_obj=w_obj)
+                v_k, inl, w = spec.core(H, y, params, rng, prior=None if prior is None else prior[: H.shape[1]], w_obj=w_obj)
             else:
                 v_k, inl, w = spec.core(H, y, params, rng)
     except AmbiguousConsensus as e:
@@ -742,7 +741,6 @@ def estimate_ego_velocity(
         if zv is not None:
             return zv
         if params.reject_ambiguous:  # the split test MLESAC does inside, on the paper's consensus
-            prior = None if prior_v_R_m_s is None else np.asarray(prior_v_R_m_s, float)
             with np.errstate(all="ignore"):
                 why = _split_gate(H, y, v_k, params, rng, cloud.w_N, prior)
             if why is not None:

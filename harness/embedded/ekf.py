@@ -67,6 +67,7 @@ from enum import Enum
 import numpy as np
 from scipy.stats import chi2
 
+from harness.frames import quat_mul_xyzw
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 __all__ = [
@@ -100,21 +101,10 @@ class EkfError(ValueError):
 
 
 # ----------------------------------------------------------------------------- quaternion helpers
-def _qmul1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a.tolist()
-    bx, by, bz, bw = b.tolist()
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
-
-
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a (x) b`` of quaternions in scipy order **x, y, z, w**, shapes (..., 4)."""
     if np.ndim(a) == 1 and np.ndim(b) == 1:
-        return _qmul1(np.asarray(a, float), np.asarray(b, float))
+        return quat_mul_xyzw(a, b)
     ax, ay, az, aw = np.moveaxis(np.asarray(a, float), -1, 0)
     bx, by, bz, bw = np.moveaxis(np.asarray(b, float), -1, 0)
     return np.stack([
@@ -462,7 +452,7 @@ class Ekf:
         a_N = R @ f + _GRAVITY_N
         self.p_N = self.p_N + self.v_N * dt + 0.5 * a_N * dt * dt
         self.v_N = self.v_N + a_N * dt
-        q = _qmul1(self.q_NB, quat_exp(w * dt))
+        q = quat_mul_xyzw(self.q_NB, quat_exp(w * dt))
         self.q_NB = q / math.sqrt(float(q @ q))
         # Phi = I + F dt: the constant blocks stay in one preallocated matrix, the rest is written over
         Phi = self._Phi

@@ -18,7 +18,7 @@ services:
     environment:
       UAVSAR_PX4_EXTERNAL: "1"            # PX4 runs in the px4 service: the harness does not start one
       UAVSAR_SIM_HOST: "0.0.0.0"
-    command: ["python", "-m", "harness.px4.external", "--mission", "proof", "--aiding", "truth"]
+    command: ["python", "-m", "harness.flight.external", "--mission", "proof", "--aiding", "truth"]
     volumes:
       - ../runs:/work/runs                # flight logs and metrics come back to the checkout
 

@@ -37,7 +37,7 @@ def make_radar():
     return preset
 
 
-# ---- PX4 SITL (harness.px4): --px4 PATH, then PX4_SITL, then px4 on PATH ----
+# ---- PX4 SITL (harness.autopilots.px4): --px4 PATH, then PX4_SITL, then px4 on PATH ----
 def pytest_addoption(parser):
     parser.addoption("--px4", action="store", default=None, metavar="PATH",
                      help="PX4 SITL: the px4 binary, a build/px4_sitl_default directory or a PX4-Autopilot tree")
@@ -45,8 +45,8 @@ def pytest_addoption(parser):
 
 @pytest.fixture(scope="session")
 def px4_path(request):
-    """The PX4 SITL found (``harness.px4.discover.Px4Install``), or a skip that says how to point at one."""
-    from harness.px4.discover import Px4NotFound, find_px4
+    """The PX4 SITL found (``harness.autopilots.px4.discover.Px4Install``), or a skip that says how to point at one."""
+    from harness.autopilots.px4.discover import Px4NotFound, find_px4
 
     try:
         return find_px4(request.config.getoption("--px4"))

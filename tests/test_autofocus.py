@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.bench_imaging import emulate_window, measure_backprojection, target_at
+from harness.bench.imaging import emulate_window, measure_backprojection, target_at
 from radar_emulator.adc import IDEAL, Impairments, PointScatterers
 from radar_emulator.emulator import RadarEmulator
 from radar_emulator.scatterers import SceneScatterers

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.bench_imaging import (
+from harness.bench.imaging import (
     bench_near_field,
     emulate_window,
     hpbw_deg,

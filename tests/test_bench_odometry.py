@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from harness.bench_odometry import (
+from harness.bench.odometry import (
     Trajectory,
     TrajectoryKind,
     add_spurious_detections,
@@ -19,7 +19,7 @@ from harness.bench_odometry import (
     best_solver_for,
     default_trajectories,
 )
-from harness.frames import MOUNT_FORWARD
+from harness.world.frames import MOUNT_FORWARD
 from uavsar.ego_velocity import EgoSolver
 from uavsar.radar_config import iwr1843, iwr6843_ods
 

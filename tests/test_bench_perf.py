@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from harness.bench_perf import bench_perf
+from harness.bench.perf import bench_perf
 
 
 @pytest.mark.slow

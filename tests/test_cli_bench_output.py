@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from harness.cli import emit_bench
+from harness.cli.main import emit_bench
 
 
 def test_bench_output_json_and_flattened_lines(capsys):
@@ -22,7 +22,7 @@ def test_bench_emulator_prints_the_issue_s_figures():
     frame period, the ratio of the two, the scatterer count and the host's own sgemm time."""
     from typer.testing import CliRunner
 
-    from harness.cli import app
+    from harness.cli.main import app
 
     res = CliRunner().invoke(app, ["bench", "emulator", "--json", "--repeats", "2", "--scatterers", "500"])
     assert res.exit_code == 0, res.output

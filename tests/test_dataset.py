@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from harness.dataset_cmd import (
+from harness.dataset.build import (
     DatasetError, MaskPreset, SceneKind, build_dataset, emulate_scan, lidar_slice, load_split, make_mask,
     random_scene, regenerate_sample, relabel_dataset, visible_lidar,
 )
@@ -122,7 +122,7 @@ def test_build_writes_shards_and_manifest_and_samples_regenerate(tiny_dataset):
 def test_bench_reports_every_key_on_a_tiny_dataset(tiny_dataset, tmp_path):
     import torch
 
-    from harness.bench_pointcloud import bench_pointcloud
+    from harness.bench.pointcloud import bench_pointcloud
     from uavsar.pointcloud.infer import save_checkpoint
     from uavsar.pointcloud.model import UNet3, UNetConfig
 

@@ -1,6 +1,6 @@
 """Embedded control closed loop: JSBSim vehicle, sensor models, truth-derived radar flow/range.
 
-The loop (``TruthAidedLoop``, a test helper) is the smallest stand-in for harness/sim.py: the
+The loop (``TruthAidedLoop``, a test helper) is the smallest stand-in for harness/world/sim.py: the
 radar path is replaced by flow and range made from the true state plus noise, stamped at their
 validity time and delivered 60 ms later (the latency of the real radar frames).
 """
@@ -13,11 +13,11 @@ from collections import deque
 import numpy as np
 import pytest
 
-from harness.embedded.autopilot import AutopilotParams, EmbeddedAutopilot
-from harness.embedded.commander import CommandResult, FlightMode, LandedState
-from harness.embedded.control import ControlParams, Controller, Setpoint
-from harness.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
-from harness.vehicle import Vehicle, VehicleParams
+from harness.autopilots.embedded.autopilot import AutopilotParams, EmbeddedAutopilot
+from harness.autopilots.embedded.commander import CommandResult, FlightMode, LandedState
+from harness.autopilots.embedded.control import ControlParams, Controller, Setpoint
+from harness.world.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
+from harness.world.vehicle import Vehicle, VehicleParams
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 
@@ -173,7 +173,7 @@ def test_closed_loop_takeoff_hold_lateral_leg_land():
 
 
 def test_radar_outage_fails_safe_to_land():
-    from harness.embedded.commander import CommanderParams, FailsafeAction
+    from harness.autopilots.embedded.commander import CommanderParams, FailsafeAction
 
     params = AutopilotParams(commander=CommanderParams(failsafe_action=FailsafeAction.LAND))
     loop = TruthAidedLoop(seed=5, ap_params=params)
@@ -191,7 +191,7 @@ def test_radar_outage_fails_safe_to_land():
 
 @pytest.mark.slow
 def test_mission_takeoff_waypoint_return():
-    from harness.embedded.commander import MissionCommand, MissionItem
+    from harness.autopilots.embedded.commander import MissionCommand, MissionItem
 
     loop = TruthAidedLoop(seed=9)
     ap = loop.ap

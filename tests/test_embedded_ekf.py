@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from harness.embedded.ekf import Ekf, EkfError, EkfParams, FusionStatus
+from harness.autopilots.embedded.ekf import Ekf, EkfError, EkfParams, FusionStatus
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 G = 9.80665

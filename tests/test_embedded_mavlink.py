@@ -20,8 +20,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_embedded_control import TruthAidedLoop  # noqa: E402
 
-from harness.embedded.mavlink_face import global_to_local, local_to_global  # noqa: E402
-from harness.vehicle import GeoOrigin  # noqa: E402
+from harness.autopilots.embedded.mavlink_face import global_to_local, local_to_global  # noqa: E402
+from harness.world.vehicle import GeoOrigin  # noqa: E402
 
 mavsdk = pytest.importorskip("mavsdk.asyncio", reason="mavsdk>=4 (native asyncio API) is required")
 

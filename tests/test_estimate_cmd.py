@@ -1,4 +1,4 @@
-"""``harness.estimate_cmd``: the estimators on user files (DCA1000 ADC, CSV/NPZ/bag clouds).
+"""``harness.replay.estimate``: the estimators on user files (DCA1000 ADC, CSV/NPZ/bag clouds).
 
 Truth in the loop: ADC frames are synthesised for a point reflector at a known range and
 written in the DCA1000 layout; point clouds are drawn from eq. (1) for a known velocity.
@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from harness.estimate_cmd import (
+from harness.replay.estimate import (
     EstimateInputError,
     estimate_altitude_file,
     estimate_velocity_file,

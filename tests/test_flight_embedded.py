@@ -12,8 +12,8 @@ import json
 
 import pytest
 
-from harness.fly import Backend, FlyConfig, fly
-from harness.sim import Fault
+from harness.flight.fly import Backend, FlyConfig, fly
+from harness.world.sim import Fault
 from missions import MISSIONS
 
 pytestmark = [pytest.mark.flight]
@@ -89,7 +89,7 @@ def test_truth_aided_yaw_rotation_turns_about_the_cg(tmp_path):
     must stay within 0.1 m: the flow integrator removes the front radar's lever arm (12 cm ahead),
     the EKF and controller hold the CG. Measured 0.04 m; a lever arm counted twice or not at all
     swings the CG on a 12 cm arc (0.22 m over the +/-90 deg turns)."""
-    from harness.sim import AidingMode
+    from harness.world.sim import AidingMode
 
     cfg = FlyConfig(mission="yaw_rotation", backend=Backend.EMBEDDED, out=tmp_path, seed=1, instance=INSTANCE,
                     aiding=AidingMode.TRUTH, progress=False, max_rtf=8.0, log=False, images=0)
@@ -102,7 +102,7 @@ def test_free_running_flight_still_flies(tmp_path):
     """``lockstep=False`` (``uavsar fly --no-lockstep``): the simulation runs free, paced at
     ``max_rtf``, and the mission streams its setpoints in wall time, as against PX4. A short
     truth-aided lateral pass completes and keeps its velocity and stability checks."""
-    from harness.sim import AidingMode
+    from harness.world.sim import AidingMode
 
     cfg = FlyConfig(mission="lateral_pass", backend=Backend.EMBEDDED, out=tmp_path, seed=1, instance=INSTANCE,
                     aiding=AidingMode.TRUTH, mission_params={"passes": 1, "leg_m": 0.8}, progress=False,

@@ -1,4 +1,4 @@
-"""Point clouds of a flight's accepted windows against the lidar truth (`harness.flight_pointcloud`)."""
+"""Point clouds of a flight's accepted windows against the lidar truth (`harness.flight.pointcloud`)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from harness.dataset_cmd import N_FRAMES, SceneKind, _scene_parts, lidar_truth
-from harness.emulate_cmd import R_WB_level, mounted_pose
-from harness.flight_pointcloud import FlightPointClouds
-from harness.flight_report import FlightRecord, evaluate_checks
-from harness.frames import MOUNT_FORWARD, R_NB_from_R_WB, enu_to_ned
+from harness.dataset.build import N_FRAMES, SceneKind, _scene_parts, lidar_truth
+from harness.snapshot.emulate import R_WB_level, mounted_pose
+from harness.flight.pointcloud import FlightPointClouds
+from harness.flight.report import FlightRecord, evaluate_checks
+from harness.world.frames import MOUNT_FORWARD, R_NB_from_R_WB, enu_to_ned
 from missions.common import Check
 from radar_emulator.adc import Impairments
 from radar_emulator.emulator import RadarEmulator
@@ -84,7 +84,7 @@ def test_max_windows_spreads_the_windows_evenly():
 
 
 def test_a_missing_checkpoint_skips_the_point_clouds_and_their_check():
-    from harness.fly import FlyConfig, _point_cloud_collector
+    from harness.flight.fly import FlyConfig, _point_cloud_collector
 
     fn, why = _point_cloud_collector(FlyConfig(pointcloud_checkpoint="/nonexistent/unet.pt"), iwr1843())
     assert fn is None and "no U-Net checkpoint" in why and "uavsar train" in why

@@ -1,6 +1,6 @@
 """Every mission of ``missions/`` flown end to end on a real PX4 SITL through ``uavsar fly``'s path.
 
-``harness.fly.fly(FlyConfig(backend=Backend.PX4, ...))``: PX4 v1.15 in lockstep with the harness
+``harness.flight.fly.fly(FlyConfig(backend=Backend.PX4, ...))``: PX4 v1.15 in lockstep with the harness
 simulation, the mission script on the real MAVSDK client, the same report and checks as the
 embedded backend. Each flight must pass its own mission's ``CHECKS`` (velocity MAE <= 0.05 m/s,
 altitude MAE <= 0.05 m, stability, synthetic-array acceptance for the passes...): the limits are
@@ -26,16 +26,16 @@ from types import SimpleNamespace
 
 import pytest
 
-from harness.px4.backend import OdometryStats, _check_instance_ports, _record_odometry, hover_params
-from harness.px4.bridge import PortInUseError
-from harness.px4.discover import check_ports
-from harness.sim import AidingMode, SimConfig, Simulation
+from harness.flight.px4 import OdometryStats, _check_instance_ports, _record_odometry, hover_params
+from harness.autopilots.px4.bridge import PortInUseError
+from harness.autopilots.px4.discover import check_ports
+from harness.world.sim import AidingMode, SimConfig, Simulation
 
 INSTANCE = 5
 
 
 def _fly_px4(px4_path, tmp_path, mission: str, aiding: AidingMode) -> dict:
-    from harness.fly import Backend, FlyConfig, fly
+    from harness.flight.fly import Backend, FlyConfig, fly
 
     taken = [f"{n} {p['port']}" for n, p in check_ports(INSTANCE).items() if not p["free"]]
     if taken:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from harness import frames as fr
+from harness.world import frames as fr
 
 
 def test_enu_ned_known_vectors_and_round_trip(rng):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.bench_imaging import emulate_window, target_at
+from harness.bench.imaging import emulate_window, target_at
 from radar_emulator.adc import Impairments
 from uavsar.radar_config import iwr1843
 from uavsar.sar.beamformers import AngleGrid, Backprojection, CartesianGrid, CartesianImage, DelayAndSum, PolarImage
@@ -130,7 +130,7 @@ def test_cartesian_image_on_another_grid_is_refused(radar):
 
 def test_run_image_writes_fig10(tmp_path):
     """`uavsar image` on point targets: a PNG, the gate's verdict, and a refusal that is reported."""
-    from harness.image_cmd import ImageCommandError, run_image
+    from harness.snapshot.image import ImageCommandError, run_image
 
     # 0.2 m/s: below the paper's band, so the gate refuses it, and the images are still written
     res = run_image("points", tmp_path / "fig.png", seed=1, speed_m_s=0.2)

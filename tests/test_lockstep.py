@@ -1,4 +1,4 @@
-"""Lockstep between the physics thread and the mission (``harness.fly``), with a fake simulation.
+"""Lockstep between the physics thread and the mission (``harness.flight.fly``), with a fake simulation.
 
 A fake simulation and autopilot (named as such) stand in for the real ones: what is tested is the
 thread's stepping (it stands still until granted, stops exactly at the grant, runs free once
@@ -16,8 +16,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from harness.flight_report import FlightRecord
-from harness.fly import _Lockstep, _PhysicsThread
+from harness.flight.report import FlightRecord
+from harness.flight.fly import _Lockstep, _PhysicsThread
 from missions.common import MissionContext, MissionError
 
 RATE_HZ = 250.0

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from harness.px4 import units
-from harness.px4.bridge import (
+from harness.autopilots.px4 import units
+from harness.autopilots.px4.bridge import (
     FIELDS_ACCEL,
     FIELDS_BARO,
     FIELDS_GYRO,
@@ -33,7 +33,7 @@ from harness.px4.bridge import (
     hil_optical_flow_msg,
     hil_state_quaternion_msg,
 )
-from harness.sim import AidingMode, SimConfig, Simulation
+from harness.world.sim import AidingMode, SimConfig, Simulation
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 
@@ -246,7 +246,7 @@ def test_invalid_measurements_are_never_numbers():
 
 
 def test_state_quaternion_saturates_int16():
-    from harness.vehicle import VehicleState
+    from harness.world.vehicle import VehicleState
 
     s = VehicleState(t_s=1.0, p_N=np.zeros(3), v_N=np.array([400.0, -400.0, 1.0]), q_NB=np.array([0, 0, 0, 1.0]),
                      omega_B=np.zeros(3), specific_force_B=np.array([0.0, 0.0, -1e4]), a_N=np.zeros(3),
@@ -292,7 +292,7 @@ class _FakeLockstepBridge:
             self.flows.append((self._t, step.radar.flow))
 
     def receive_actuators(self):
-        from harness.px4.bridge import ActuatorCommand
+        from harness.autopilots.px4.bridge import ActuatorCommand
 
         armed, u = next((a, u) for t_end, a, u in self.script if self._t < t_end)
         controls = np.zeros(16)
@@ -305,7 +305,7 @@ def test_landed_flow_covers_the_spool_up_on_the_ground_and_stops_at_lift_off():
     inside its minimum range): flow from the landed height, so ekf2 need not dead-reckon from
     arming to the first valid range of the climb. From the first lift-off command on, never
     again, even if the thrust drops below hover (a descent in the air)."""
-    from harness.px4.backend import _Lockstep
+    from harness.flight.px4 import _Lockstep
 
     sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=4, truth_range_min_m=0.2))
     u_hover = sim.vehicle.params.hover_throttle

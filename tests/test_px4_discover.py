@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.px4.discover import (
+from harness.autopilots.px4.discover import (
     FoundBy,
     Px4NotFound,
     Px4Version,
@@ -18,7 +18,7 @@ from harness.px4.discover import (
     port_free,
     px4_doctor,
 )
-from harness.px4.runner import ParamFileError, read_params, rc_params_script
+from harness.autopilots.px4.runner import ParamFileError, read_params, rc_params_script
 
 
 def make_build(root: Path, tag: str | None = "v1.15.3") -> Path:

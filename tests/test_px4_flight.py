@@ -23,9 +23,9 @@ import logging
 import numpy as np
 import pytest
 
-from harness.px4.backend import Px4FlightConfig, proof_metrics, proof_mission, px4_sim_config, run_px4_flight
-from harness.px4.discover import check_ports
-from harness.sim import AidingMode
+from harness.flight.px4 import Px4FlightConfig, proof_metrics, proof_mission, px4_sim_config, run_px4_flight
+from harness.autopilots.px4.discover import check_ports
+from harness.world.sim import AidingMode
 
 pytestmark = [pytest.mark.px4]
 
@@ -80,9 +80,9 @@ def test_px4_dying_mid_lockstep_is_a_clear_error(px4_path, tmp_path):
     import os
     import signal
 
-    from harness.px4.bridge import HilBridge, LinkClosedError
-    from harness.px4.runner import Px4RunConfig, Px4Runner, Px4RunnerError
-    from harness.sim import Simulation
+    from harness.autopilots.px4.bridge import HilBridge, LinkClosedError
+    from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, Px4RunnerError
+    from harness.world.sim import Simulation
 
     inst = _free_instance()
     runner = Px4Runner(px4_path, tmp_path, Px4RunConfig(instance=inst))

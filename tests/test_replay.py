@@ -8,11 +8,11 @@ import warnings
 import numpy as np
 import pytest
 
-from harness.frames import MOUNT_FORWARD
+from harness.world.frames import MOUNT_FORWARD
 from harness.logs.reader import LogWarning, MissingTopicError
 from harness.logs.schema import Topic
 from harness.logs.writer import FlightLogWriter
-from harness.replay import Px4ReplayUnavailable, ReplayConfig, ReplayError, replay
+from harness.replay.run import Px4ReplayUnavailable, ReplayConfig, ReplayError, replay
 
 G = 9.80665
 

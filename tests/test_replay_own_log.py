@@ -12,7 +12,7 @@ The replay is not a bit-exact re-run, so the figures agree within a tolerance, n
 - the EKF is fresh (started on its feet at the rest height), its landed state is inferred from the
   down radar (no valid range = on the feet) instead of the commander's, and it is sampled at the
   radar frames (10 Hz), the flight's at 50 Hz;
-- the in-flight window is inferred from the truth (``harness.replay.in_flight_window_s``), the
+- the in-flight window is inferred from the truth (``harness.replay.run.in_flight_window_s``), the
   flight's from its mission phases.
 """
 
@@ -41,8 +41,8 @@ measured 0.005 vs 0.003 m."""
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory) -> Path:
-    from harness.fly import FlyConfig, fly
-    from harness.sim import AidingMode
+    from harness.flight.fly import FlyConfig, fly
+    from harness.world.sim import AidingMode
 
     out = tmp_path_factory.mktemp("hover_emulated")
     report = fly(FlyConfig(mission="hover", mission_params={"hold_s": 8.0}, instance=6, progress=False,
@@ -52,7 +52,7 @@ def flown(tmp_path_factory) -> Path:
 
 
 def test_replay_of_own_log_matches_flight(flown: Path) -> None:
-    from harness.replay import replay
+    from harness.replay.run import replay
 
     flight = json.loads((flown / "report.json").read_text())["odometry"]
     result = replay(flown / "flight.mcap", ekf="embedded")

@@ -14,8 +14,8 @@ import pytest
 
 from harness.logs.schema import Topic
 from harness.logs.writer import FlightLogWriter
-from harness.px4.replay_px4 import Px4ReplayConfig, load_streams
-from harness.sensors import MagParams
+from harness.replay.px4 import Px4ReplayConfig, load_streams
+from harness.world.sensors import MagParams
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 G = 9.80665
@@ -86,9 +86,9 @@ def test_px4_replay_of_a_hover_tracks_the_truth(tmp_path, px4_path):
     scheduling; an estimator stuck at zero scores 0.20 m/s over the airborne span and a replay
     mis-timed by 0.2 s in the 0.7 m/s climb ~0.1 m/s, so both fail. 0.05 m altitude: the range
     noise ``EKF2_RNG_NOISE`` 0.03 m, truth aiding 0.01 m."""
-    from harness.fly import FlyConfig, fly
-    from harness.replay import odometry_figures, replay
-    from harness.sim import AidingMode
+    from harness.flight.fly import FlyConfig, fly
+    from harness.replay.run import odometry_figures, replay
+    from harness.world.sim import AidingMode
 
     out = tmp_path / "flight"
     fly(FlyConfig(mission="hover", mission_params={"hold_s": 6.0}, aiding=AidingMode.TRUTH, out=str(out),

@@ -11,7 +11,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from harness.report import REPORT_FIGURES, write_report
+from harness.replay.report import REPORT_FIGURES, write_report
 
 
 def _result(rng, n: int = 50) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.bench_imaging import emulate_window
+from harness.bench.imaging import emulate_window
 from uavsar.radar_config import iwr1843
 from uavsar.sar.beamformers import range_compress
 from uavsar.sar.geometry import build_aperture, wavenumber_two_way_rad_m

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from harness.sensors import (
+from harness.world.sensors import (
     BaroModel,
     BaroParams,
     ImuModel,
@@ -23,7 +23,7 @@ from harness.sensors import (
     isa_altitude_m,
     isa_pressure_Pa,
 )
-from harness.vehicle import VehicleState
+from harness.world.vehicle import VehicleState
 
 RATE_HZ = 250.0
 

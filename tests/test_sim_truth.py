@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.frames import MOUNT_FORWARD
-from harness.pose_history import PoseHistory
-from harness.sim import AidingMode, SimConfig, Simulation
+from harness.world.frames import MOUNT_FORWARD
+from harness.world.pose_history import PoseHistory
+from harness.world.sim import AidingMode, SimConfig, Simulation
 
 
 def test_front_radar_truth_velocity_includes_the_lever_arm_in_a_pure_yaw():

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.sweep import (
+from harness.sweeps.sweep import (
     EKF2_TO_EMBEDDED,
     compare_rows,
     Outcome,
@@ -56,7 +56,7 @@ def write(tmp_path: Path, text: str, name: str = "sweep.yaml") -> Path:
 
 
 def test_example_sweep_parses_into_15_runs_with_stable_ids():
-    spec = load_sweep(REPO / "harness" / "sweeps" / "acceptance_vs_speed.yaml")
+    spec = load_sweep(REPO / "harness" / "sweeps" / "examples" / "acceptance_vs_speed.yaml")
     runs = spec.runs()
     assert len(runs) == 5 * 3
     assert spec.varied_keys == ("mission.speed_m_s", "seed")
@@ -112,7 +112,7 @@ def test_missing_file_is_a_sweep_file_error(tmp_path):
 
 
 def test_explicit_run_list_times_seeds_and_ekf2_names_map_onto_the_embedded_ekf():
-    from harness.sweep import _fly_overrides
+    from harness.sweeps.sweep import _fly_overrides
 
     spec = parse_sweep({"mission": "hover", "seeds": [3, 4],
                         "runs": [{"autopilot.EKF2_OF_N_MIN": 0.05}, {"autopilot.EKF2_OF_N_MIN": 0.08, "seed": 9}]})
@@ -203,7 +203,7 @@ def test_tiny_sweep_on_ray_gives_the_same_table(tiny_local, tmp_path):
 def test_killed_sweep_resumes_without_losing_or_repeating_a_run(tmp_path):
     path = write(tmp_path, TINY.replace("[0.3, 0.5]", "[0.3, 0.4, 0.5]"))
     out = tmp_path / "out"
-    code = f"from harness.sweep import run_sweep; run_sweep({str(path)!r}, workers=2, out={str(out)!r}, progress=False)"
+    code = f"from harness.sweeps.sweep import run_sweep; run_sweep({str(path)!r}, workers=2, out={str(out)!r}, progress=False)"
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     runs = load_sweep(path).runs()
@@ -231,7 +231,7 @@ def test_killed_sweep_resumes_without_losing_or_repeating_a_run(tmp_path):
 def test_a_hanging_run_is_killed_at_its_deadline_and_recorded(tmp_path):
     """A flight that takes longer than its 5 s deadline (a hover flight takes ~20 s) is killed."""
     spec = parse_sweep({"mission": "hover", "aiding": "truth", "deadline_s": 5})
-    from harness.sweep import _payload
+    from harness.sweeps.sweep import _payload
 
     payload = _payload(spec, spec.runs()[0])
     t0 = time.monotonic()

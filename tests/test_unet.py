@@ -109,7 +109,7 @@ def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
     itself) on scenes no dataset build holds: nearer to it than the paper-mask model on every scan,
     and within the paper's MHD target of 0.19 m on average. Measured on 12 such scans: 0.094-0.155 m
     (paper-mask model 0.228-0.586 m)."""
-    from harness.dataset_cmd import MaskPreset, SceneKind, _scene_parts, emulate_scan, visible_lidar
+    from harness.dataset.build import MaskPreset, SceneKind, _scene_parts, emulate_scan, visible_lidar
     from uavsar.pointcloud.infer import LIDAR_SURFACE_CHECKPOINT
     from uavsar.pointcloud.metrics import modified_hausdorff_m
 
@@ -128,7 +128,7 @@ def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
 
 
 def test_inference_under_10_ms_on_one_thread():
-    from harness.bench import one_core, time_ms
+    from harness.bench.timing import one_core, time_ms
 
     torch.manual_seed(0)
     path_model = UNet3().eval()

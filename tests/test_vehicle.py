@@ -12,8 +12,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from harness.vehicle import G0_M_S2, MODELS_DIR, Vehicle, VehicleError, VehicleParams, VehicleState
-from harness.wind import WindParams
+from harness.world.vehicle import G0_M_S2, MODELS_DIR, Vehicle, VehicleError, VehicleParams, VehicleState
+from harness.world.wind import WindParams
 
 P = VehicleParams()
 HOVER = P.hover_throttle

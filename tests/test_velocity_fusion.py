@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.frames import MOUNT_DOWN, MOUNT_FORWARD
+from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD
 from uavsar.ego_velocity import VelocityEstimate
 from uavsar.velocity_fusion import fuse_front_down, fuse_velocities
 

@@ -123,7 +123,7 @@ def fuse_front_down(front: VelocityEstimate, down: VelocityEstimate, front_mount
     the flow integrator takes); the down estimate alone where the front has none.
 
     ``front_mount`` / ``down_mount``: anything with ``R_BR`` (3, 3) and ``p_BR_B`` (3,) [m], such
-    as ``harness.frames.Mount``.
+    as ``harness.world.frames.Mount``.
     """
     return fuse_velocities(
         [MountedEstimate(front, front_mount.R_BR, front_mount.p_BR_B, "front"),

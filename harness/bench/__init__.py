@@ -1,0 +1,1 @@
+"""Benchmarks behind ``uavsar bench ...``: one module each, shared timing helpers in ``timing``."""

@@ -1,0 +1,508 @@
+"""``uavsar fly``: fly a MAVSDK mission against an autopilot backend and write the verdict.
+
+The simulation (vehicle, sensors, emulated radars and estimators) runs in a thread; the mission
+script runs in the asyncio loop and talks to the autopilot through the real MAVSDK client, exactly
+as it would to PX4 or a real vehicle. Mission waits are in vehicle time (``ctx.clock`` is the
+simulation clock). By default the two run in lockstep (:class:`_Lockstep`): the simulation moves
+only while the mission waits, so a seed flies the same flight however loaded the machine is.
+With ``lockstep=False`` the simulation runs as fast as it can, capped at ``max_rtf`` times real
+time so that the mission's setpoint stream stays dense in vehicle time.
+
+Afterwards the flight's time series become ``report.json`` (stability, odometry, synthetic-array
+acceptance, imaging, checks) and PNGs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from harness.flight.report import FlightRecord, evaluate_checks, odometry, sar_windows, stability
+from harness.world.sim import AidingMode, Fault, SimConfig, Simulation
+from radar_emulator.adc import Impairments
+
+log = logging.getLogger(__name__)
+
+
+class Backend(str, Enum):
+    EMBEDDED = "embedded"
+    PX4 = "px4"
+
+
+class FlightSetupError(RuntimeError):
+    """A flight could not be set up (no PX4, port taken, unknown mission): exit status 2."""
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    mission: str = "lateral_pass"
+    backend: Backend = Backend.EMBEDDED
+    px4_path: str | None = None
+    scene: str = "lab"
+    seed: int = 0
+    mission_params: dict = field(default_factory=dict)
+    out: Path = Path("runs/fly")
+    aiding: AidingMode = AidingMode.EMULATED
+    max_rtf: float = 4.0
+    instance: int = 0
+    faults: tuple[Fault, ...] = ()
+    deadline_s: float = 900.0
+    """Wall-clock limit of the whole mission."""
+    progress: bool = True
+    log: bool = True
+    """Record the flight to DIR/flight.mcap."""
+    images: int = 8
+    """How many accepted windows' range-angle images to draw one to a PNG (all of them are in
+    ``sar_windows_all.png``; 0: none at all)."""
+    pointcloud_checkpoint: str | None = None
+    """U-Net checkpoint for the accepted windows' point clouds (None: the shipped default;
+    ``"none"``: no point clouds). See `harness.flight.pointcloud`."""
+    ekf_overrides: tuple[tuple[str, float], ...] = ()
+    """``(EkfParams field, value)`` pairs set on the embedded autopilot's EKF (sweeps)."""
+    front_impairments: "Impairments | None" = None
+    """Emulator impairments of the front radar (None: the SimConfig default)."""
+    down_impairments: "Impairments | None" = None
+    """Emulator impairments of the down radar (None: the SimConfig default)."""
+    px4_params: tuple[tuple[str, float], ...] = ()
+    """PX4 parameters set after the version's file (PX4 backend only)."""
+    lockstep: bool = True
+    """Embedded backend: the vehicle clock moves only while the mission waits (``_Lockstep``), so
+    a seed flies the same flight every time; False: the simulation runs free, paced at
+    ``max_rtf``, and the mission streams setpoints in wall time."""
+
+
+class _PhysicsThread(threading.Thread):
+    """Steps the simulation and the embedded autopilot; records truth and estimates at 50 Hz.
+
+    Free-running (paced at ``max_rtf``), or in lockstep (``lockstep=True``): it steps only up to
+    the physics step the mission granted (:meth:`grant`) and then stands still, so that what the
+    mission sees and sends lands on the same physics steps in every run of a seed.
+    """
+
+    def __init__(self, sim: Simulation, ap, rec: FlightRecord, max_rtf: float, log_writer=None,
+                 lockstep: bool = False) -> None:
+        super().__init__(name="uavsar-physics", daemon=True)
+        self.sim, self.ap, self.rec, self.max_rtf = sim, ap, rec, max_rtf
+        self.stop_event = threading.Event()
+        self.error: BaseException | None = None
+        self.log_writer = log_writer
+        self._t_wall0 = time.monotonic()
+        self._cond = threading.Condition()
+        self._granted: int | None = 0 if lockstep else None  # physics steps; None: free-running
+        self.steps = 0
+
+    def grant(self, steps: int) -> None:
+        """Lockstep: run until ``steps`` physics steps in all."""
+        with self._cond:
+            self._granted = int(steps)
+            self._cond.notify_all()
+
+    def release(self) -> None:
+        """Leave lockstep: run free (paced) from now on."""
+        with self._cond:
+            self._granted = None
+            self._cond.notify_all()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def run(self) -> None:
+        try:
+            sim, ap = self.sim, self.ap
+            u = np.zeros(4)
+            k = 0
+            decim = max(1, int(round(sim.config.physics_rate_hz / 50.0)))
+            t_wall0 = time.monotonic()
+            t_sim0 = sim.t_s
+            while not self.stop_event.is_set():
+                with self._cond:
+                    paced_before = self._granted is None
+                    while self._granted is not None and k >= self._granted and not self.stop_event.is_set():
+                        self._cond.wait(0.05)
+                    locked = self._granted is not None
+                if self.stop_event.is_set():
+                    break
+                if not locked and not paced_before:  # just released: pace from here
+                    t_wall0, t_sim0 = time.monotonic(), sim.t_s
+                out = sim.step(u)
+                u = ap.step(out)
+                k += 1
+                self.steps = k
+                if k % decim == 0:
+                    s = out.state
+                    od = ap.odometry()
+                    self.rec.add_truth(s.t_s, s.p_N, s.v_N, s.q_NB, s.on_ground)
+                    self.rec.add_estimate(s.t_s, od.p_N, od.v_N, od.q_NB, od.armed)
+                if self.log_writer is not None:
+                    self.log_writer.on_step(out, ap)
+                if locked:
+                    continue
+                # pace: never more than max_rtf x real time
+                ahead = (sim.t_s - t_sim0) / self.max_rtf - (time.monotonic() - t_wall0)
+                if ahead > 0.002:
+                    time.sleep(ahead)
+        except BaseException as exc:  # surfaced by the runner
+            self.error = exc
+            log.exception("physics thread failed")
+
+
+class _Lockstep:
+    """The mission's side of lockstep: ``MissionContext.advance``.
+
+    ``advance(s)``: (1) wait until the autopilot holds the setpoint the mission last sent
+    (``ctx.expected_setpoint``; the physics must not move on before a command has landed), (2)
+    grant the physics thread the steps of ``s`` (rounded up to whole 4 ms steps, at least one)
+    and wait for it to stand still there, (3) ask the MAVLink face for a burst of every stream
+    from that state followed by a numbered marker, and wait until MAVSDK delivers the marker:
+    MAVSDK hands on messages in the order they came, so whatever telemetry the mission reads
+    next describes the state it stopped at, however slow the machine. Each step is bounded in
+    wall time; a stalled simulation or link is an error, not a hang.
+    """
+
+    def __init__(self, sim: Simulation, physics: _PhysicsThread, ap, timeout_s: float = 30.0) -> None:
+        self.sim, self.physics, self.ap, self.timeout_s = sim, physics, ap, timeout_s
+        self.ctx = None
+        self.marker_seen = 0
+        self._matched = None
+        self._dt = 1.0 / sim.config.physics_rate_hz
+
+    async def watch_markers(self, drone) -> None:
+        """Background task: the newest lockstep marker MAVSDK delivered."""
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        from harness.autopilots.embedded.mavlink_face import LOCKSTEP_MARKER
+
+        name = LOCKSTEP_MARKER.decode()
+        async for msg in MavlinkDirectAsync(drone.system).subscribe_message("NAMED_VALUE_INT"):
+            try:
+                fields = json.loads(msg.fields_json)
+            except ValueError:
+                continue
+            if str(fields.get("name", "")).rstrip("\x00") == name:
+                self.marker_seen = int(fields.get("value", 0))
+
+    async def _until(self, done, what: str) -> None:
+        wall_end = time.monotonic() + self.timeout_s
+        while not done():
+            if self.physics.error is not None:
+                raise RuntimeError(f"simulation failed: {self.physics.error!r}")
+            if time.monotonic() > wall_end:
+                from missions.common import MissionError
+
+                raise MissionError(f"lockstep: {what} within {self.timeout_s:.0f} s wall (t={self.sim.t_s:.3f} s)")
+            await asyncio.sleep(0.0005)
+
+    def _holds_expected(self) -> bool:
+        exp = self.ctx.expected_setpoint if self.ctx is not None else None
+        if exp is None:
+            return True
+        sp = self.ap.offboard_setpoint()
+        if sp is None:
+            return False
+        p, v, yaw_deg = exp
+        # MAVLink carries float32: the setpoint sent is the float32 of the mission's, to its last
+        # bit. A looser match (it was 1 mm) also takes the previous setpoint where a ramp moves
+        # less than that in a tick, and which of the two is flown then depends on timing
+        dyaw = (math.radians(yaw_deg) - sp.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        if (np.allclose(sp.p_N, p, rtol=1e-6, atol=1e-7) and np.allclose(sp.v_N, v, rtol=1e-6, atol=1e-7)
+                and abs(dyaw) < 1e-6):
+            self._matched = sp  # the very object checked: a later arrival cannot slip in between
+            return True
+        return False
+
+    async def advance(self, vehicle_s: float) -> None:
+        self._matched = None
+        await self._until(self._holds_expected, "the autopilot did not receive the mission's setpoint")
+        # fly exactly that setpoint until the next advance: a late repeat of the previous one from
+        # MAVSDK's offboard thread must not overwrite it mid-step
+        self.ap.latch_offboard_setpoint(self._matched)
+        steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
+        self.physics.grant(steps)
+        await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
+        face = self.ap.face
+        if face is not None:
+            n = face.request_burst()
+            await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
+        # the setpoint in force, sampled at every clock step (holds and polls send nothing new;
+        # the tracking figures interpolate the record)
+        exp = self.ctx.expected_setpoint if self.ctx is not None else None
+        if exp is not None:
+            self.ctx.record_setpoint(exp[0], exp[1])
+
+
+def _progress(cfg: FlyConfig):
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(), disable=not cfg.progress, transient=False, console=Console(stderr=True),
+    )
+
+
+async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _PhysicsThread, url: str,
+                       lockstep: _Lockstep | None = None) -> tuple[list, list, str]:
+    from harness.autopilots.mavsdk_calls import drain_call_executor, install_call_executor
+    from missions.common import MissionContext, connect
+
+    ctx = MissionContext(params=dict(cfg.mission_params), clock=lambda: sim.t_s, speed_factor=min(cfg.max_rtf, 1.0))
+    executor = install_call_executor()
+    sdk, drone = await connect(url, timeout_s=30.0)
+    status = "completed"
+    watch = None
+    if lockstep is not None:
+        lockstep.ctx = ctx
+        ctx.advance = lockstep.advance
+        watch = asyncio.create_task(lockstep.watch_markers(drone))
+    try:
+        with _progress(cfg) as prog:
+            task = prog.add_task(f"{cfg.mission} ({cfg.backend.value})", total=None, info="")
+
+            async def ticker():
+                while True:
+                    rtf = sim.t_s / max(time.monotonic() - physics._t_wall0, 1e-3)
+                    phase = ctx.phases[-1].name if ctx.phases else "connecting"
+                    prog.update(task, info=f"t={sim.t_s:6.1f} s  rtf={rtf:4.2f}  phase={phase}  frames={len(sim.frames)}")
+                    ctx.speed_factor = max(rtf, 0.05)
+                    if physics.error is not None:
+                        raise RuntimeError(f"simulation failed: {physics.error!r}")
+                    await asyncio.sleep(0.25)
+
+            tick = asyncio.create_task(ticker())
+            run = asyncio.create_task(mission_mod.run(drone, ctx))
+            try:
+                done, _ = await asyncio.wait({run, tick}, timeout=cfg.deadline_s, return_when=asyncio.FIRST_COMPLETED)
+                if run in done:
+                    run.result()
+                elif tick in done:
+                    tick.result()
+                else:
+                    status = f"timed out after {cfg.deadline_s:.0f} s wall"
+            finally:
+                for t in (run, tick):
+                    t.cancel()
+                await asyncio.gather(run, tick, return_exceptions=True)
+    except Exception as exc:  # the mission failed: keep going to the report
+        status = f"failed: {type(exc).__name__}: {exc}"
+        log.error("mission %s: %s", cfg.mission, status)
+    finally:
+        if watch is not None:
+            watch.cancel()
+            await asyncio.gather(watch, return_exceptions=True)
+        await drain_call_executor(executor)  # no MAVSDK call may be inside the library when it is destroyed
+        sdk.destroy()
+    return ctx.phases, ctx.setpoints, status
+
+
+def fly(cfg: FlyConfig) -> dict:
+    """Fly ``cfg.mission`` on ``cfg.backend``; write ``report.json`` and PNGs into ``cfg.out``."""
+    import missions
+
+    try:
+        mission_mod = missions.load(cfg.mission)
+    except ValueError as exc:
+        raise FlightSetupError(str(exc)) from None
+    if cfg.backend is Backend.PX4:
+        return _fly_px4(cfg, mission_mod)
+    if not cfg.lockstep:
+        return _fly_embedded(cfg, mission_mod)
+    # one BLAS / torch thread: a matrix product split over another number of threads sums in
+    # another order, and the last bits of a flight would depend on the machine's or the executor's
+    # thread settings (Ray runs its tasks with OMP_NUM_THREADS=1: 2 of 15 runs of the example
+    # sweep differed from the local pool's in the 8th digit)
+    from harness.bench.timing import one_core
+
+    with one_core():
+        return _fly_embedded(cfg, mission_mod)
+
+
+def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_wall = time.monotonic()
+    impairments = {k: v for k, v in (("front_impairments", cfg.front_impairments),
+                                     ("down_impairments", cfg.down_impairments)) if v is not None}
+    sim = Simulation(SimConfig(scene=cfg.scene, seed=cfg.seed, aiding=cfg.aiding, faults=cfg.faults, **impairments))
+    from harness.autopilots.embedded.autopilot import AutopilotParams, EmbeddedAutopilot
+    from harness.autopilots.embedded.ekf import EkfParams
+
+    ekf = EkfParams(**{"range_pos_B_m": tuple(float(x) for x in sim.config.down_mount.p_BR_B),
+                       "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
+    ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params)
+    port = 14540 + cfg.instance
+    ap.attach_mavlink(f"udpout:127.0.0.1:{port}")
+    rec = FlightRecord()
+    recorder = None
+    if cfg.log:
+        from harness.flight.log_hook import FlightLogRecorder
+
+        recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz,
+                                     metadata={"mission": cfg.mission, "backend": cfg.backend.value, "scene": cfg.scene,
+                                               "seed": str(cfg.seed)})
+    physics = _PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder, lockstep=cfg.lockstep)
+    lockstep = _Lockstep(sim, physics, ap) if cfg.lockstep else None
+    physics.start()
+    try:
+        phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}",
+                                                             lockstep))
+        # let the record see the state the mission left (touched down, disarmed): 0.5 s more of vehicle time
+        t_end = sim.t_s + 0.5
+        if lockstep is not None:
+            physics.grant(physics.steps + int(round(0.5 * sim.config.physics_rate_hz)))
+        wall_end = time.monotonic() + 10.0
+        while sim.t_s < t_end - 1e-9 and time.monotonic() < wall_end and physics.is_alive():
+            time.sleep(0.01)
+    finally:
+        physics.stop()
+        physics.join(timeout=10.0)
+        ap.close()
+    rec.phases, rec.setpoints, rec.frames = phases, setpoints, sim.frames
+    report = build_report(cfg, mission_mod, sim, rec, status, time.monotonic() - t_wall, px4_version=None,
+                          events=ap.events)
+    if physics.error is not None:
+        report["status"] = f"simulation failed: {physics.error!r}"
+    if recorder is not None:
+        recorder.write_sar_windows(report["sar"]["timeline"])
+        recorder.close()
+        report["flight_log"] = str(recorder.path)
+    write_outputs(cfg, report, sim, rec)
+    return report
+
+
+def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
+    """Fly on PX4 SITL through the lockstep HIL bridge; the same report as the embedded backend."""
+    from harness.flight.px4 import FlightError, Px4FlightConfig, px4_sim_config, run_px4_flight
+    from harness.autopilots.px4.discover import Px4NotFound, Px4VersionError, find_px4
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        install = find_px4(cfg.px4_path)
+        install.params_file()
+    except (Px4NotFound, Px4VersionError) as exc:
+        raise FlightSetupError(str(exc)) from None
+    sim_cfg = px4_sim_config(cfg.aiding, scene=cfg.scene, seed=cfg.seed, faults=cfg.faults)
+    pcfg = Px4FlightConfig(sim=sim_cfg, instance=cfg.instance, run_dir=out / "px4", mission_params=dict(cfg.mission_params),
+                           wall_timeout_s=cfg.deadline_s, extra_params=tuple(cfg.px4_params))
+    t_wall = time.monotonic()
+    status = "completed"
+    from harness.autopilots.px4.bridge import PortInUseError
+
+    try:
+        result = run_px4_flight(mission_mod.run, pcfg, px4=install)
+    except PortInUseError as exc:
+        raise FlightSetupError(str(exc)) from None
+    except FlightError as exc:
+        if isinstance(exc.__cause__, PortInUseError):
+            raise FlightSetupError(str(exc.__cause__)) from None
+        if exc.result is None:
+            raise FlightSetupError(str(exc)) from None
+        result, status = exc.result, f"failed: {exc}"
+    rec = FlightRecord()
+    tr, es = result.truth, result.estimate
+    armed = tr.extra.get("armed", np.zeros(tr.t_s.shape, bool))
+    for i in range(tr.t_s.size):
+        rec.add_truth(tr.t_s[i], tr.p_N_T3[i], tr.v_N_T3[i], tr.extra["q_NB_T4"][i], bool(tr.extra["on_ground"][i]))
+    q_est = es.extra.get("q_NB_T4", np.tile([0.0, 0.0, 0.0, 1.0], (es.t_s.size, 1)))
+    idx = np.clip(np.searchsorted(tr.t_s, es.t_s), 0, max(tr.t_s.size - 1, 0))
+    # ekf2's output before the mission saw it settle (its height still converging onto the range
+    # finder, its heading not yet aligned) is no reference: score from the ``preflight`` window on
+    t_ref = min((ph.t_start_s for ph in result.phases if ph.name == "preflight"), default=-math.inf)
+    for i in np.flatnonzero(es.t_s >= t_ref):
+        rec.add_estimate(es.t_s[i], es.p_N_T3[i], es.v_N_T3[i], q_est[i], bool(armed[idx[i]]) if armed.size else False)
+    rec.phases, rec.setpoints, rec.frames = result.phases, result.setpoints, result.frames
+    sim = result.sim
+    report = build_report(cfg, mission_mod, sim, rec, status, time.monotonic() - t_wall, px4_version=result.px4_version)
+    report["realtime_factor"] = result.real_time_factor
+    report["px4"] = {"run_dir": str(result.run_dir), "console_log": str(result.px4_log) if result.px4_log else None,
+                     "ulogs": [str(u) for u in result.ulogs]}
+    write_outputs(cfg, report, sim, rec)
+    return report
+
+
+def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord, status: str, wall_s: float,
+                 px4_version: str | None, events=()) -> dict:
+    from uavsar.radar_config import iwr1843
+
+    radar = iwr1843()
+    from uavsar.sar.beamformers import BeamformerKind, make_beamformer
+
+    das = make_beamformer(BeamformerKind.DAS_FAR_FIELD)  # aperture -> range-angle PolarImage
+    clouds_fn, pc_note = _point_cloud_collector(cfg, radar)
+    sar = sar_windows(rec, sim.config.front_mount, radar, image_fn=das, on_accepted=clouds_fn)
+    images = sar.pop("images")
+    imaging = {"accepted_windows_imaged": len(images), "beamformer": "das"}
+    clouds = []
+    if clouds_fn is None:
+        imaging["pointcloud"] = {"skipped": pc_note}
+    else:
+        imaging["pointcloud"], clouds = clouds_fn.evaluate(rec, sim.scene, sim.start_W, sim.config.front_mount, cfg.seed)
+        imaging["pointcloud"]["checkpoint"] = pc_note
+    report = {
+        "mission": cfg.mission,
+        "backend": cfg.backend.value,
+        "px4_version": px4_version,
+        "scene": cfg.scene,
+        "seed": cfg.seed,
+        "aiding": cfg.aiding.value,
+        "mission_params": {**getattr(mission_mod, "DEFAULTS", {}), **cfg.mission_params},
+        "status": status,
+        "sim_time_s": sim.t_s,
+        "wall_time_s": wall_s,
+        "realtime_factor": sim.t_s / wall_s if wall_s > 0 else float("nan"),
+        "stability": stability(rec),
+        "odometry": odometry(rec),
+        "sar": sar,
+        "imaging": imaging,
+        "events": [[float(t), str(e)] for t, e in events][:200],
+        "faults": [asdict(f) for f in cfg.faults],
+    }
+    report["_images"] = images
+    report["_clouds"] = clouds
+    checks = evaluate_checks(report, getattr(mission_mod, "CHECKS", ()))
+    if status != "completed":
+        checks.insert(0, {"name": "mission completed", "figure": "status", "value": None, "op": "==", "limit": None, "passed": False})
+    report["checks"] = checks
+    report["passed"] = all(c["passed"] for c in checks)
+    return report
+
+
+def _point_cloud_collector(cfg: FlyConfig, radar):
+    """The U-Net's collector for the accepted windows and the checkpoint's name, or None and why not
+    (``--pointcloud none``, or no usable checkpoint: the flight's report says so and goes on)."""
+    if cfg.pointcloud_checkpoint == "none":
+        return None, "disabled"
+    from harness.flight.pointcloud import FlightPointClouds
+    from uavsar.pointcloud.grid import PointCloudError
+    from uavsar.pointcloud.infer import DEFAULT_CHECKPOINT, PointCloudModel
+
+    path = DEFAULT_CHECKPOINT if cfg.pointcloud_checkpoint is None else Path(cfg.pointcloud_checkpoint)
+    try:
+        model = PointCloudModel(path)
+    except PointCloudError as exc:
+        return None, str(exc)
+    return FlightPointClouds(radar, model), str(path)
+
+
+def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightRecord) -> None:
+    from harness.flight import plots
+
+    out = Path(cfg.out)
+    images = report.pop("_images", [])
+    clouds = report.pop("_clouds", [])
+    pngs = fly_plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
+    report["pngs"] = [str(p.name) for p in pngs]
+    from harness.outputs.jsonio import jsonable
+
+    (out / "report.json").write_text(json.dumps(jsonable(report), indent=2))

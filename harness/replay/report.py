@@ -1,0 +1,191 @@
+"""The replay report: ``DIR/report.html`` (one self-contained file, PNGs embedded as base64),
+``DIR/report.json`` and the PNGs, each figure present when the data has it:
+
+- altitude estimate against truth over time, Table II statistics (FFT only and ZoomFFT);
+- velocity (radar, EKF) against truth over time (the paper's Fig. 8) and the velocity error
+  histogram (Fig. 9); without truth, the velocity timeline and the inlier ratios;
+- the point-cloud error distribution (Fig. 11) and the Table III statistics;
+- the acceptance timeline of the synthetic array;
+- the log's issues (truncation, unknown types, time disorder) with counts.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from harness.outputs.jsonio import jsonable as _jsonable
+
+__all__ = ["write_report", "REPORT_FIGURES"]
+
+REPORT_FIGURES = ("altitude", "velocity", "velocity_error_hist", "inlier_ratio", "point_cloud_error", "sar_acceptance")
+"""Figure names (PNG stems) a report can hold."""
+
+
+def _fig():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    from harness.outputs.plots import save_figure
+
+    return save_figure(fig, path, dpi=90)
+
+
+def _arr(x) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in x], dtype=float) if not isinstance(x, np.ndarray) else x
+
+
+def _arr2(x) -> np.ndarray:
+    a = np.array(x, dtype=float)
+    return a.reshape(-1, 3) if a.size else np.zeros((0, 3))
+
+
+def _figures(result: dict, out: Path) -> dict[str, Path]:
+    plt = _fig()
+    figs: dict[str, Path] = {}
+    vel = result.get("velocity")
+    if vel and vel["t_s"]:
+        t = _arr(vel["t_s"])
+        vb = _arr2(vel["v_B_radar_m_s"])
+        ve = _arr2(vel.get("v_B_ekf_m_s", []))
+        vt = _arr2(vel["v_B_truth_m_s"]) if "v_B_truth_m_s" in vel else None
+        fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+        for i, ax in enumerate(axs):
+            ax.plot(t, vb[:, i], ".", ms=3, label="radar")
+            if ve.shape[0] == t.size:
+                ax.plot(t, ve[:, i], "-", lw=1, label="EKF")
+            if vt is not None:
+                ax.plot(t, vt[:, i], "k-", lw=1, label="truth")
+            ax.set_ylabel(f"v_{'xyz'[i]} body FRD [m/s]")
+        axs[0].legend(loc="upper right", fontsize=8)
+        axs[0].set_title("Velocity over time (Fig. 8)")
+        axs[-1].set_xlabel("t [s]")
+        figs["velocity"] = _save(fig, out / "velocity.png")
+        fig, ax = plt.subplots(figsize=(8, 2.5))
+        ax.plot(t, _arr(vel["inlier_ratio"]), ".", ms=3)
+        ax.set_ylim(0, 1.05)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("inlier ratio")
+        ax.set_title("Ego-velocity inlier ratio per scan")
+        figs["inlier_ratio"] = _save(fig, out / "inlier_ratio.png")
+        if vt is not None:
+            err = vb - vt
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            for i in range(3):
+                e = err[:, i][np.isfinite(err[:, i])]
+                if e.size:
+                    ax.hist(e, bins=40, alpha=0.5, label=f"v_{'xyz'[i]}")
+            ax.set_xlabel("radar velocity error [m/s]")
+            ax.set_ylabel("scans")
+            ax.legend(fontsize=8)
+            ax.set_title("Velocity error (Fig. 9)")
+            figs["velocity_error_hist"] = _save(fig, out / "velocity_error_hist.png")
+    alt = result.get("altitude")
+    if alt and alt["t_s"]:
+        fig, ax = plt.subplots(figsize=(8, 3))
+        t = _arr(alt["t_s"])
+        ax.plot(t, _arr(alt["fft_m"]), ".", ms=3, label="FFT only")
+        ax.plot(t, _arr(alt["zoom_m"]), ".", ms=3, label="ZoomFFT")
+        if "truth_m" in alt:
+            ax.plot(t, _arr(alt["truth_m"]), "k-", lw=1, label="truth")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("range to floor [m]")
+        ax.legend(fontsize=8)
+        ax.set_title("Altitude over time (Table II)")
+        figs["altitude"] = _save(fig, out / "altitude.png")
+    pc = result.get("point_cloud")
+    if pc and pc["error_m"]:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.hist(_arr(pc["error_m"]), bins=50)
+        ax.set_xlabel("distance to nearest ground-truth point [m]")
+        ax.set_ylabel("points")
+        ax.set_title("Point-cloud error (Fig. 11)")
+        figs["point_cloud_error"] = _save(fig, out / "point_cloud_error.png")
+    sar = result.get("sar")
+    if sar and sar["t_s"]:
+        fig, ax = plt.subplots(figsize=(8, 2))
+        acc = np.array(sar["accepted"], bool)
+        t = _arr(sar["t_s"])
+        ax.scatter(t[acc], np.ones(acc.sum()), c="tab:green", s=12, label="accepted")
+        ax.scatter(t[~acc], np.zeros((~acc).sum()), c="tab:red", s=12, label="rejected")
+        ax.set_yticks([0, 1], ["rejected", "accepted"])
+        ax.set_xlabel("t [s]")
+        ax.set_title("Synthetic-array window acceptance")
+        figs["sar_acceptance"] = _save(fig, out / "sar_acceptance.png")
+    return figs
+
+
+def _table(title: str, rows: dict[str, dict]) -> str:
+    cols = ["n", "mean", "std", "rmse", "median_abs", "max_abs"]
+    head = "".join(f"<th>{c}</th>" for c in cols)
+    body = ""
+    for name, st in rows.items():
+        cells = "".join(
+            f"<td>{st.get(c):.4g}</td>" if isinstance(st.get(c), float) else f"<td>{st.get(c, '')}</td>" for c in cols)
+        body += f"<tr><th>{html.escape(name)}</th>{cells}</tr>"
+    return f"<h3>{html.escape(title)}</h3><table><tr><th></th>{head}</tr>{body}</table>"
+
+
+def _html(result: dict, figs: dict[str, Path]) -> str:
+    parts = [f"<h1>Replay report</h1><p>log <code>{html.escape(str(result.get('log', '')))}</code>, EKF "
+             f"<b>{html.escape(str(result.get('ekf_backend', '')))}</b>, source {html.escape(str(result.get('source', '')))}, "
+             f"{result.get('n_scans', 0)} radar scans, {result.get('n_imu', 0)} IMU samples, "
+             f"{result.get('duration_s', float('nan')):.1f} s.</p>"]
+    issues = (result.get("issues") or {}).get("messages", [])
+    if issues:
+        parts.append("<h2>Log issues</h2><ul>" + "".join(f"<li class='issue'>{html.escape(m)}</li>" for m in issues) + "</ul>")
+    ir = result.get("inlier_ratio_stats", {})
+    if ir:
+        parts.append(f"<p>Valid velocity estimates: {100 * result.get('valid_fraction', float('nan')):.1f} %; inlier ratio "
+                     f"mean {ir.get('mean', float('nan')):.3f}, median {ir.get('median', float('nan')):.3f}, "
+                     f"10th percentile {ir.get('p10', float('nan')):.3f}. EKF flow fusion: "
+                     f"{html.escape(json.dumps(result.get('ekf', {}).get('flow_status', {})))}.</p>")
+    if "velocity_error_stats" in result:
+        parts.append(_table("Radar velocity error vs truth [m/s] (body FRD)", result["velocity_error_stats"]))
+    if "odometry_errors" in result:
+        oe = result["odometry_errors"]
+        parts.append(_table("EKF velocity error vs truth [m/s] (NED)", oe["velocity_N"]))
+        parts.append(_table("EKF position error vs truth [m] (NED)", oe["position_N"]))
+    if "altitude" in result and "table_ii" in result["altitude"]:
+        t2 = result["altitude"]["table_ii"]
+        parts.append(_table("Table II: altitude error [m]", {"FFT only": t2["fft"], "ZoomFFT": t2["zoom"]}))
+    if "point_cloud" in result:
+        parts.append(_table("Table III: point-cloud error [m]", {"synthetic array": result["point_cloud"]["table_iii"]}))
+    if "sar" in result:
+        parts.append(f"<p>Synthetic-array windows accepted: {100 * result['sar']['accepted_fraction']:.1f} % "
+                     f"of {len(result['sar']['t_s'])}.</p>")
+    for name in REPORT_FIGURES:
+        if name in figs:
+            b64 = base64.b64encode(figs[name].read_bytes()).decode()
+            parts.append(f"<figure id='fig-{name}'><img alt='{name}' src='data:image/png;base64,{b64}'/>"
+                         f"<figcaption>{name}</figcaption></figure>")
+    style = ("body{font-family:sans-serif;max-width:960px;margin:auto}table{border-collapse:collapse}"
+             "td,th{border:1px solid #999;padding:2px 6px;text-align:right}img{max-width:100%}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>uavsar replay report</title>"
+            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
+
+
+def write_report(result: dict, out: str | Path) -> dict[str, Path]:
+    """Write ``report.html``, ``report.json`` and the PNGs of a replay result into ``out``.
+
+    Returns the paths: ``html``, ``json`` and one entry per figure written (:data:`REPORT_FIGURES`).
+    NaN becomes null in the JSON.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = _figures(result, out)
+    (out / "report.html").write_text(_html(result, figs))
+    doc = _jsonable({k: v for k, v in result.items() if k != "report"})
+    doc["figures"] = sorted(figs)
+    (out / "report.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    return {"html": out / "report.html", "json": out / "report.json", **figs}

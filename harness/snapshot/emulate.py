@@ -1,0 +1,87 @@
+"""``uavsar emulate``: one frame of each radar and a lidar scan at a scene's start pose."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount
+from harness.outputs.plots import detections_over_scene_png, range_doppler_png
+from radar_emulator.adc import ConstantVelocityPose, Impairments
+from radar_emulator.emulator import RadarEmulator
+from uavsar.radar_config import iwr1843, iwr6843_ods
+
+
+def R_WB_level(yaw_W_rad: float) -> np.ndarray:
+    """Body FRD -> world ENU for a level vehicle heading ``yaw_W_rad`` (from world +x towards +y)."""
+    c, s = np.cos(yaw_W_rad), np.sin(yaw_W_rad)
+    fwd, right, down = np.array([c, s, 0.0]), np.array([s, -c, 0.0]), np.array([0.0, 0.0, -1.0])
+    return np.stack([fwd, right, down], axis=1)
+
+
+def mounted_pose(p_WB_W: np.ndarray, v_W: np.ndarray, R_WB: np.ndarray, mount: Mount, t_ref_s: float = 0.0):
+    """A constant-velocity pose function of a radar on a level, translating vehicle."""
+    return ConstantVelocityPose(
+        tuple(p_WB_W + R_WB @ mount.p_BR_B), tuple(v_W), R_WR=R_WB @ mount.R_BR, t_ref_s=t_ref_s
+    )
+
+
+def run_emulate(scene: str, out: Path, seed: int = 0, altitude_m: float = 1.5, speed_m_s: float = 0.5) -> dict:
+    """Emulate the scene from its start pose; write frames (NPZ), point cloud, lidar scan and PNGs."""
+    from radar_emulator.lidar import LidarConfig, scan
+    from radar_emulator.onchip import PointCloudParams, point_cloud
+    from radar_emulator.scatterers import SceneScatterers
+    from radar_emulator.scene import load_scene
+
+    sc = load_scene(scene)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ss = np.random.SeedSequence(seed)
+    rng_scene, rng_front, rng_down, rng_lidar = (np.random.default_rng(s) for s in ss.spawn(4))
+    scat = SceneScatterers(sc, rng_scene)
+
+    start_xy = np.asarray(sc.start.position_xy if sc.start else (0.0, 0.0), float)
+    yaw = float(sc.start.yaw_rad if sc.start else 0.0)
+    R_WB = R_WB_level(yaw)
+    p_WB = np.array([start_xy[0], start_xy[1], sc.floor.z_m + altitude_m])
+    v_W = speed_m_s * np.array([-np.sin(yaw), np.cos(yaw), 0.0])  # to the vehicle's left
+
+    summary: dict = {"scene": sc.name, "seed": seed, "altitude_m": altitude_m, "speed_m_s": speed_m_s, "out": str(out)}
+    clouds = {}
+    for radar, mount, rng in ((iwr1843(), MOUNT_FORWARD, rng_front), (iwr6843_ods(), MOUNT_DOWN, rng_down)):
+        emu = RadarEmulator(radar, scat, rng, Impairments())
+        pose = mounted_pose(p_WB, v_W, R_WB, mount)
+        frame = emu.frame(pose, 0.0)
+        tag = "front" if mount is MOUNT_FORWARD else "down"
+        np.savez_compressed(out / f"{tag}_frame.npz", adc_CVS=frame.adc_CVS, t0_s=frame.t0_s, radar=radar.name)
+        pc = point_cloud(frame.adc_CVS, radar, PointCloudParams())
+        clouds[tag] = (radar, pose, pc)
+        range_doppler_png(
+            out / f"{tag}_range_doppler.png", pc.rd_power_RD, pc.range_axis_m, pc.velocity_axis_m_s,
+            f"{radar.name} ({tag}) range-Doppler",
+        )
+        np.savetxt(out / f"{tag}_points.csv", pc.detections_N5, delimiter=",", header="x,y,z,v,snr_db", comments="")
+        summary[f"{tag}_scatterers"] = frame.n_scatterers
+        summary[f"{tag}_saturated"] = frame.saturated
+        summary[f"{tag}_detections"] = pc.n_points
+
+    lidar_pose_p = p_WB + np.array([0.0, 0.0, 0.1])
+    R_WL = R_WB @ np.diag([1.0, -1.0, -1.0])  # lidar x fwd, y left, z up
+    pts_L = scan(sc, lidar_pose_p, R_WL, 0.0, rng_lidar, LidarConfig())
+    np.save(out / "lidar_scan.npy", pts_L)
+    lidar_W = pts_L @ R_WL.T + lidar_pose_p
+    summary["lidar_points"] = int(len(pts_L))
+
+    radar, pose, pc = clouds["front"]
+    p_R, R_WR = pose(np.array([0.0]))
+    det = pc.detections_N5
+    pts_W = det[:, :3] @ R_WR[0].T + p_R[0]
+    detections_over_scene_png(
+        out / "detections_top_view.png", sc, pts_W, det[:, 4], p_WB[:2], yaw, lidar_W,
+        title=f"{sc.name}: IWR1843 detections and lidar (truth) from the start pose",
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+

@@ -19,17 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from harness.sweeps.sweep import (
-    EKF2_TO_EMBEDDED,
-    compare_rows,
-    Outcome,
-    SweepFileError,
-    execute_run,
-    load_sweep,
-    parse_sweep,
-    run_is_done,
-    run_sweep,
-)
+from harness.sweeps.execute import execute_run, run_sweep
+from harness.sweeps.spec import EKF2_TO_EMBEDDED, Outcome, SweepFileError, load_sweep, parse_sweep
+from harness.sweeps.table import compare_rows, run_is_done
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -112,17 +104,17 @@ def test_missing_file_is_a_sweep_file_error(tmp_path):
 
 
 def test_explicit_run_list_times_seeds_and_ekf2_names_map_onto_the_embedded_ekf():
-    from harness.sweeps.sweep import _fly_overrides
+    from harness.sweeps.spec import fly_overrides
 
     spec = parse_sweep({"mission": "hover", "seeds": [3, 4],
                         "runs": [{"autopilot.EKF2_OF_N_MIN": 0.05}, {"autopilot.EKF2_OF_N_MIN": 0.08, "seed": 9}]})
     runs = spec.runs()
     assert [(r.param("autopilot.EKF2_OF_N_MIN"), r.param("seed")) for r in runs] == [(0.05, 3), (0.05, 4), (0.08, 9)]
-    kw = _fly_overrides(spec, runs[0])
+    kw = fly_overrides(spec, runs[0])
     assert dict(kw["ekf_overrides"]) == {EKF2_TO_EMBEDDED["EKF2_OF_N_MIN"][0]: 0.05}
     # EKF2_OF_DELAY is a delay in ms: the embedded EKF's stamp offset is -delay in s
     spec = parse_sweep({"mission": "hover", "fixed": {"autopilot.EKF2_OF_DELAY": 20}})
-    kw = _fly_overrides(spec, spec.runs()[0])
+    kw = fly_overrides(spec, spec.runs()[0])
     assert dict(kw["ekf_overrides"])["flow_time_offset_s"] == pytest.approx(-0.020)
 
 
@@ -203,7 +195,7 @@ def test_tiny_sweep_on_ray_gives_the_same_table(tiny_local, tmp_path):
 def test_killed_sweep_resumes_without_losing_or_repeating_a_run(tmp_path):
     path = write(tmp_path, TINY.replace("[0.3, 0.5]", "[0.3, 0.4, 0.5]"))
     out = tmp_path / "out"
-    code = f"from harness.sweeps.sweep import run_sweep; run_sweep({str(path)!r}, workers=2, out={str(out)!r}, progress=False)"
+    code = f"from harness.sweeps.execute import run_sweep; run_sweep({str(path)!r}, workers=2, out={str(out)!r}, progress=False)"
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     runs = load_sweep(path).runs()
@@ -231,9 +223,9 @@ def test_killed_sweep_resumes_without_losing_or_repeating_a_run(tmp_path):
 def test_a_hanging_run_is_killed_at_its_deadline_and_recorded(tmp_path):
     """A flight that takes longer than its 5 s deadline (a hover flight takes ~20 s) is killed."""
     spec = parse_sweep({"mission": "hover", "aiding": "truth", "deadline_s": 5})
-    from harness.sweeps.sweep import _payload
+    from harness.sweeps.execute import payload_of
 
-    payload = _payload(spec, spec.runs()[0])
+    payload = payload_of(spec, spec.runs()[0])
     t0 = time.monotonic()
     rec = execute_run(payload, str(tmp_path / "run"))
     assert rec["outcome"] == Outcome.TIMED_OUT.value

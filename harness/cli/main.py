@@ -304,7 +304,8 @@ def sweep(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Many flights over seeds, scenes and parameters; restartable; table (CSV, JSON), plots, summary."""
-    from harness.sweeps.sweep import SweepError, SweepFileError, run_sweep
+    from harness.sweeps.execute import run_sweep
+    from harness.sweeps.spec import SweepError, SweepFileError
 
     try:
         result = run_sweep(sweep_file, workers=workers, ray_address=ray, out=out, progress=True, retry_failed=retry_failed)

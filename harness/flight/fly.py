@@ -305,6 +305,22 @@ async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _P
     return ctx.phases, ctx.setpoints, status
 
 
+def default_backend(px4_path: str | None) -> str:
+    """``px4`` when a PX4 SITL is found (from ``px4_path``, ``PX4_SITL`` or ``PATH``), else ``embedded``.
+
+    Raises FlightSetupError when ``px4_path`` is given and holds no PX4 SITL.
+    """
+    from harness.autopilots.px4.discover import Px4NotFound, find_px4
+
+    try:
+        find_px4(px4_path)
+        return Backend.PX4.value
+    except (Px4NotFound, FileNotFoundError):
+        if px4_path:
+            raise FlightSetupError(f"--px4 {px4_path}: no PX4 SITL found there") from None
+        return Backend.EMBEDDED.value
+
+
 def fly(cfg: FlyConfig) -> dict:
     """Fly ``cfg.mission`` on ``cfg.backend``; write ``report.json`` and PNGs into ``cfg.out``."""
     import missions
@@ -501,7 +517,7 @@ def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightReco
     out = Path(cfg.out)
     images = report.pop("_images", [])
     clouds = report.pop("_clouds", [])
-    pngs = fly_plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
+    pngs = plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
     report["pngs"] = [str(p.name) for p in pngs]
     from harness.outputs.jsonio import jsonable
 

@@ -1,0 +1,5 @@
+"""``python -m harness.cli``: the ``uavsar`` command."""
+
+from harness.cli.main import main
+
+main()

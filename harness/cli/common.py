@@ -1,0 +1,59 @@
+"""What every command shares: the exit codes, usage errors, JSON output, ``KEY=VALUE`` options."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+from harness.outputs.jsonio import jsonable as _jsonable
+
+
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A setup or usage problem: printed without a traceback, exit status 2."""
+
+
+def fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(EXIT_USAGE)
+
+
+def emit_json(obj: dict) -> None:
+    """Print one JSON object on stdout (NaN written as null)."""
+    typer.echo(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+
+
+BENCH_JSON = typer.Option(True, "--json/--no-json", help="One JSON object (default), or --no-json: one 'key = value' line per figure.")
+
+
+def emit_bench(obj: dict, json_out: bool) -> None:
+    """A benchmark's result: one JSON object, or flattened ``a.b = value`` lines for reading."""
+    if json_out:
+        emit_json(obj)
+        return
+
+    def lines(prefix: str, x):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                yield from lines(f"{prefix}.{k}" if prefix else str(k), v)
+        else:
+            yield f"{prefix} = {json.dumps(x, allow_nan=False)}"
+
+    for line in lines("", _jsonable(obj)):
+        typer.echo(line)
+
+
+def parse_params(items: list[str]) -> dict:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            fail(f"--param expects KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from harness.cli.main import emit_bench
+from harness.cli.common import emit_bench
 
 
 def test_bench_output_json_and_flattened_lines(capsys):

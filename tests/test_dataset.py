@@ -7,9 +7,20 @@ import numpy as np
 import pytest
 
 from harness.dataset.build import (
-    DatasetError, MaskPreset, SceneKind, build_dataset, emulate_scan, lidar_slice, load_split, make_mask,
-    random_scene, regenerate_sample, relabel_dataset, visible_lidar,
+    build_dataset,
+    emulate_scan,
+    regenerate_sample,
+    relabel_dataset,
 )
+from harness.dataset.manifest import load_split
+from harness.dataset.masks import (
+    DatasetError,
+    MaskPreset,
+    lidar_slice,
+    make_mask,
+    visible_lidar,
+)
+from harness.dataset.scenes import SceneKind, random_scene
 from radar_emulator.geometry import check_pose
 from radar_emulator.materials import BUILTIN_MATERIALS as MAT
 from radar_emulator.scatterers import SceneScatterers

@@ -6,11 +6,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from harness.dataset.build import N_FRAMES, SceneKind, _scene_parts, lidar_truth
-from harness.snapshot.emulate import R_WB_level, mounted_pose
+from harness.dataset.build import N_FRAMES, scene_parts
+from harness.dataset.masks import lidar_truth
+from harness.dataset.scenes import SceneKind
 from harness.flight.pointcloud import FlightPointClouds
 from harness.flight.report import FlightRecord, evaluate_checks
-from harness.world.frames import MOUNT_FORWARD, R_NB_from_R_WB, enu_to_ned
+from harness.world.frames import (
+    MOUNT_FORWARD,
+    R_NB_from_R_WB,
+    R_WB_level,
+    enu_to_ned,
+)
+from harness.world.pose_history import mounted_pose
 from missions.common import Check
 from radar_emulator.adc import Impairments
 from radar_emulator.emulator import RadarEmulator
@@ -23,7 +30,7 @@ from uavsar.sar.geometry import build_aperture
 def _window(scene_seed: int, kind: SceneKind, t0: float):
     """One emulated lateral-pass window of an unseen scene: its aperture (true velocity) and the
     truth record of the body pose around it, in NED about ``start_W``."""
-    scene, pass_, scat = _scene_parts(scene_seed, kind)
+    scene, pass_, scat = scene_parts(scene_seed, kind)
     radar = iwr1843()
     R_WB = R_WB_level(pass_["yaw_rad"])
     v_W = np.array([0.0, pass_["v_y_m_s"], 0.0])

@@ -7,7 +7,12 @@ import torch
 
 from uavsar.pointcloud.grid import MODEL_GRID, PointCloudError
 from uavsar.pointcloud.infer import (
-    TRAIN_COMMAND, PointCloudModel, load_checkpoint, mask_to_points, save_checkpoint, threshold_points,
+    TRAIN_COMMAND,
+    PointCloudModel,
+    load_checkpoint,
+    mask_to_points,
+    save_checkpoint,
+    threshold_points,
 )
 from uavsar.pointcloud.model import UNet3, UNetConfig, fuse_for_inference, n_parameters
 
@@ -109,7 +114,9 @@ def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
     itself) on scenes no dataset build holds: nearer to it than the paper-mask model on every scan,
     and within the paper's MHD target of 0.19 m on average. Measured on 12 such scans: 0.094-0.155 m
     (paper-mask model 0.228-0.586 m)."""
-    from harness.dataset.build import MaskPreset, SceneKind, _scene_parts, emulate_scan, visible_lidar
+    from harness.dataset.build import emulate_scan, scene_parts
+    from harness.dataset.masks import MaskPreset, visible_lidar
+    from harness.dataset.scenes import SceneKind
     from uavsar.pointcloud.infer import LIDAR_SURFACE_CHECKPOINT
     from uavsar.pointcloud.metrics import modified_hausdorff_m
 
@@ -117,7 +124,7 @@ def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
     assert surface.meta["mask_preset"] == "lidar_surface" and LIDAR_SURFACE_CHECKPOINT.stat().st_size <= 5 * 1024 * 1024
     got = []
     for scene_seed, kind in ((90003, SceneKind.LAB), (90004, SceneKind.ARENA)):
-        scene, pass_, scat = _scene_parts(scene_seed, kind)
+        scene, pass_, scat = scene_parts(scene_seed, kind)
         for k in (1, 4):
             s = emulate_scan(scene, pass_, scat, scene_seed, k, MaskPreset.PAPER.value)
             truth = visible_lidar(s.input_XY, s.lidar_P2, MaskPreset.PAPER.value)

@@ -2,9 +2,9 @@
 
 Truth of a scan (the primary keys ``mhd_*_m``, ``chamfer_*_m``) is the issue's ground truth: the
 emulated lidar's slice ``-0.25 < z < 0.5`` m inside the radar's field of view (``|az| <= 75``
-deg, range <= 12.29 m, `harness.dataset.build.lidar_slice`), at the lidar's own positions. Two
+deg, range <= 12.29 m, `harness.dataset.masks.lidar_slice`), at the lidar's own positions. Two
 other truths are reported too: ``*_vs_visible_lidar``, the points of that slice within the mask
-radius of a cell the radar lights (`harness.dataset.build.visible_lidar`: it drops what no
+radius of a cell the radar lights (`harness.dataset.masks.visible_lidar`: it drops what no
 radar-only method can see, such as walls at grazing incidence), and ``*_vs_labels``, the mask
 cells the network is trained to produce (on the prediction's own grid an exact hit has distance
 0, so a median, MHD, is 0 once half the cells are hit: it cannot tell methods apart).
@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from harness.bench.timing import one_core, time_ms
-from harness.dataset.build import DatasetError, MaskPreset, load_manifest, load_split, visible_lidar
+from harness.dataset.manifest import load_manifest, load_split
+from harness.dataset.masks import DatasetError, MaskPreset, visible_lidar
 from uavsar.pointcloud.infer import PointCloudModel, mask_to_points, threshold_points
 from uavsar.pointcloud.metrics import chamfer_distance_m, modified_hausdorff_m
 

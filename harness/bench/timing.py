@@ -60,8 +60,8 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
     lab floor from 1.5 m. ``front_frame_ms`` is ADC synthesis of the 2,000 scatterers;
     ``front_frame_with_visibility_ms`` adds the scene's visibility and occlusion query.
     """
-    from harness.snapshot.emulate import R_WB_level, mounted_pose
-    from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD
+    from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, R_WB_level
+    from harness.world.pose_history import mounted_pose
     from radar_emulator.adc import Impairments, PointScatterers, synthesize_adc
     from radar_emulator.emulator import EmulatorParams, RadarEmulator
     from radar_emulator.scatterers import SceneScatterers

@@ -8,7 +8,6 @@ import typer
 
 from harness.outputs.jsonio import jsonable as _jsonable
 
-
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE = 0, 1, 2
 
 

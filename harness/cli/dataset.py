@@ -20,7 +20,8 @@ def dataset_build(
     preset: str = typer.Option("paper", help="Mask preset: paper (>= 0.05 within 1 m), reference_code (>= 0.25 within 0.65 m) or lidar_surface."),
 ) -> None:
     """Emulate synthetic-array scans along lateral passes with lidar-derived masks (progress bar)."""
-    from harness.dataset.build import DatasetError, build_dataset
+    from harness.dataset.build import build_dataset
+    from harness.dataset.masks import DatasetError
 
     try:
         manifest = build_dataset(out, n_scenes=scenes, scans_per_scene=scans_per_scene, seed=seed, preset=preset)
@@ -36,7 +37,8 @@ def dataset_relabel(
     preset: str = typer.Option("lidar_surface", help="Mask preset of the new masks: paper, reference_code or lidar_surface."),
 ) -> None:
     """Remake a dataset's masks with another preset from its stored inputs and lidar (no emulation)."""
-    from harness.dataset.build import DatasetError, relabel_dataset
+    from harness.dataset.build import relabel_dataset
+    from harness.dataset.masks import DatasetError
 
     try:
         manifest = relabel_dataset(source, out, preset)

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.dataset.build import DatasetError, load_manifest, load_split
+from harness.dataset.manifest import load_manifest, load_split
+from harness.dataset.masks import DatasetError
 from uavsar.pointcloud.train import TrainConfig, train_model
 
 

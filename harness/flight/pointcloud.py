@@ -5,12 +5,12 @@ accepted windows it takes those that start at least ``spacing_s`` after the last
 (0.5 s, one window: the paper's scans do not overlap), images each as the dataset's scans are
 (near-field backprojection, `uavsar.sar.imaging.model_input`) and runs the U-Net on it. Then
 `FlightPointClouds.evaluate` compares up to ``max_windows`` of them, evenly spread, with the
-emulated lidar's truth slice (`harness.dataset.build.lidar_truth`) taken from the **true** pose of
+emulated lidar's truth slice (`harness.dataset.masks.lidar_truth`) taken from the **true** pose of
 each window's image origin, from the flight's own truth. The image was placed with the
 autopilot's velocity, so odometry errors show in these figures as they would in the field.
 
 Distances are the benchmark's (`uavsar.pointcloud.metrics`, Euclidean, metres), against the whole
-slice and against its part within 1 m of a lit cell (`harness.dataset.build.visible_lidar`, the
+slice and against its part within 1 m of a lit cell (`harness.dataset.masks.visible_lidar`, the
 paper's mask rule).
 """
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from harness.dataset.build import MaskPreset, lidar_truth, visible_lidar
+from harness.dataset.masks import MaskPreset, lidar_truth, visible_lidar
 from harness.flight.report import FlightRecord, truth_pose_at
 from harness.world.frames import Mount, R_WB_from_R_NB, ned_to_enu, radar_pose_W
 from uavsar.pointcloud.metrics import chamfer_distance_m, modified_hausdorff_m

@@ -7,25 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount
 from harness.outputs.plots import detections_over_scene_png, range_doppler_png
-from radar_emulator.adc import ConstantVelocityPose, Impairments
+from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, R_WB_level
+from harness.world.pose_history import mounted_pose
+from radar_emulator.adc import Impairments
 from radar_emulator.emulator import RadarEmulator
 from uavsar.radar_config import iwr1843, iwr6843_ods
-
-
-def R_WB_level(yaw_W_rad: float) -> np.ndarray:
-    """Body FRD -> world ENU for a level vehicle heading ``yaw_W_rad`` (from world +x towards +y)."""
-    c, s = np.cos(yaw_W_rad), np.sin(yaw_W_rad)
-    fwd, right, down = np.array([c, s, 0.0]), np.array([s, -c, 0.0]), np.array([0.0, 0.0, -1.0])
-    return np.stack([fwd, right, down], axis=1)
-
-
-def mounted_pose(p_WB_W: np.ndarray, v_W: np.ndarray, R_WB: np.ndarray, mount: Mount, t_ref_s: float = 0.0):
-    """A constant-velocity pose function of a radar on a level, translating vehicle."""
-    return ConstantVelocityPose(
-        tuple(p_WB_W + R_WB @ mount.p_BR_B), tuple(v_W), R_WR=R_WB @ mount.R_BR, t_ref_s=t_ref_s
-    )
 
 
 def run_emulate(scene: str, out: Path, seed: int = 0, altitude_m: float = 1.5, speed_m_s: float = 0.5) -> dict:

@@ -38,12 +38,20 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
 from harness.flight.fly import Backend
-from harness.outputs.jsonio import jsonable
-from harness.world.sim import AidingMode
 from harness.outputs.files import atomic_write_text
-from harness.sweeps.spec import Outcome, RunSpec, SweepError, SweepSpec, fly_overrides, load_sweep
+from harness.outputs.jsonio import jsonable
+from harness.sweeps.spec import (
+    Outcome,
+    RunSpec,
+    SweepError,
+    SweepSpec,
+    fly_overrides,
+    load_sweep,
+)
 from harness.sweeps.table import run_is_done, write_results
+from harness.world.sim import AidingMode
 
 log = logging.getLogger(__name__)
 
@@ -200,9 +208,8 @@ def _watch_parent(parent_pid: int, period_s: float = 0.5, group: bool = False) -
 
 def _child_main(run_json: str) -> int:
     """Entry point of the flight process: build the FlyConfig from ``run.json`` and fly."""
-    from radar_emulator.adc import Impairments
-
     from harness.flight.fly import FlightSetupError, FlyConfig, fly
+    from radar_emulator.adc import Impairments
 
     _watch_parent(os.getppid(), group=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -254,7 +261,14 @@ def _ray_execute(payload: dict) -> dict:
 
 def _progress(enabled: bool):
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("[red]failures {task.fields[failures]}"), TimeElapsedColumn(), TimeRemainingColumn(),

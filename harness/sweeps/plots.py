@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+
 from harness.sweeps.spec import RUN_ID_SAFE, SEED_KEY, Band, SweepSpec
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
+
 from harness.flight.fly import Backend
 from harness.world.sim import AidingMode
 

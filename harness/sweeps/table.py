@@ -15,10 +15,11 @@ import math
 import os
 from pathlib import Path
 from typing import Any, Iterable
-from harness.outputs.jsonio import jsonable
+
 from harness.outputs.files import atomic_write_text
-from harness.sweeps.spec import Outcome, RunSpec, SweepSpec, fmt_value
+from harness.outputs.jsonio import jsonable
 from harness.sweeps.plots import plot_results
+from harness.sweeps.spec import Outcome, RunSpec, SweepSpec, fmt_value
 
 log = logging.getLogger(__name__)
 

@@ -297,3 +297,10 @@ def mounted_height_m(down_range_m: float, R_NB: np.ndarray, down_mount: Mount, o
     cos_tilt = float((R_NB @ down_mount.R_BR)[2, 0])
     lever_z = float((R_NB @ (down_mount.p_BR_B - other_mount.p_BR_B))[2])
     return float(down_range_m) * cos_tilt + lever_z
+
+
+def R_WB_level(yaw_W_rad: float) -> np.ndarray:
+    """Body FRD -> world ENU for a level vehicle heading ``yaw_W_rad`` (from world +x towards +y)."""
+    c, s = np.cos(yaw_W_rad), np.sin(yaw_W_rad)
+    fwd, right, down = np.array([c, s, 0.0]), np.array([s, -c, 0.0]), np.array([0.0, 0.0, -1.0])
+    return np.stack([fwd, right, down], axis=1)

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from harness.world.frames import Mount, ned_to_enu, q_WB_from_q_NB, radar_pose_W
+from radar_emulator.adc import ConstantVelocityPose
 
 
 class PoseHistoryError(ValueError):
@@ -83,3 +84,10 @@ class PoseHistory:
             return radar_pose_W(p, R, mount)
 
         return pose_fn
+
+
+def mounted_pose(p_WB_W: np.ndarray, v_W: np.ndarray, R_WB: np.ndarray, mount: Mount, t_ref_s: float = 0.0):
+    """A constant-velocity pose function of a radar on a level, translating vehicle."""
+    return ConstantVelocityPose(
+        tuple(p_WB_W + R_WB @ mount.p_BR_B), tuple(v_W), R_WR=R_WB @ mount.R_BR, t_ref_s=t_ref_s
+    )

@@ -27,9 +27,24 @@ from enum import Enum
 
 import numpy as np
 
-from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, Mount, ned_to_enu, q_WB_from_q_NB, radar_pose_W, yaw_N_from_yaw_W
+from harness.world.frames import (
+    MOUNT_DOWN,
+    MOUNT_FORWARD,
+    Mount,
+    ned_to_enu,
+    q_WB_from_q_NB,
+    radar_pose_W,
+    yaw_N_from_yaw_W,
+)
 from harness.world.pose_history import PoseHistory
-from harness.world.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
+from harness.world.sensors import (
+    BaroModel,
+    BaroParams,
+    ImuModel,
+    ImuParams,
+    MagModel,
+    MagParams,
+)
 from harness.world.vehicle import Vehicle, VehicleParams, VehicleState
 from radar_emulator.adc import AdcFrame, Impairments
 from uavsar.measurements import FlowMeasurement, RangeMeasurement

@@ -26,7 +26,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from harness.flight.px4 import OdometryStats, _check_instance_ports, _record_odometry, hover_params
+from harness.autopilots.px4.session import OdometryStats, check_instance_ports, hover_params, record_odometry
 from harness.autopilots.px4.bridge import PortInUseError
 from harness.autopilots.px4.discover import check_ports
 from harness.world.sim import AidingMode, SimConfig, Simulation
@@ -92,7 +92,7 @@ def test_odometry_recorder_keeps_our_clock_and_drops_strangers():
              (1.044, _odometry_sample(1.040)), (1.064, _odometry_sample(1.020)), (1.084, _odometry_sample(1.080))]
     rows: list = []
     stats = OdometryStats()
-    asyncio.run(_record_odometry(_FakeTelemetry(items, clock), rows, lambda: clock[0], stats))
+    asyncio.run(record_odometry(_FakeTelemetry(items, clock), rows, lambda: clock[0], stats))
     assert [round(r[0], 3) for r in rows] == [1.0, 1.04, 1.08]
     assert all(r[3] == -1.0 for r in rows), "the stranger's height leaked into the estimate"
     assert (stats.received, stats.kept, stats.dropped_out_of_window, stats.dropped_backwards) == (5, 3, 1, 1)
@@ -106,7 +106,7 @@ def test_instance_ports_taken_is_a_clear_error():
         except OSError:
             pytest.skip(f"UDP {port} already taken by someone else")
         with pytest.raises(PortInUseError, match=f"instance {INSTANCE + 3}.*{port}"):
-            _check_instance_ports(INSTANCE + 3)
+            check_instance_ports(INSTANCE + 3)
 
 
 def test_px4_hover_thrust_is_the_vehicles():

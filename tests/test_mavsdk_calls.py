@@ -1,4 +1,4 @@
-"""Ending a run's MAVSDK calls before the SDK goes (harness.autopilots.mavsdk_calls, harness.flight.px4.tear_down).
+"""Ending a run's MAVSDK calls before the SDK goes (harness.autopilots.mavsdk_calls, harness.autopilots.px4.session.tear_down).
 
 A fake SDK and a fake lockstep thread stand in for MAVSDK and the PX4 bridge (the code under test
 is the teardown order around them). The blocking call is a ``time.sleep`` in the loop's default
@@ -12,7 +12,7 @@ import threading
 import time
 
 from harness.autopilots.mavsdk_calls import drain_call_executor, install_call_executor
-from harness.flight.px4 import tear_down
+from harness.autopilots.px4.session import tear_down
 
 
 class FakeSdk:

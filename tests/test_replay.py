@@ -12,7 +12,8 @@ from harness.world.frames import MOUNT_FORWARD
 from harness.logs.reader import LogWarning, MissingTopicError
 from harness.logs.schema import Topic
 from harness.logs.writer import FlightLogWriter
-from harness.replay.run import Px4ReplayUnavailable, ReplayConfig, ReplayError, replay
+from harness.replay.inputs import Px4ReplayUnavailable, ReplayConfig, ReplayError
+from harness.replay.run import replay
 
 G = 9.80665
 

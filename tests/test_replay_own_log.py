@@ -12,7 +12,7 @@ The replay is not a bit-exact re-run, so the figures agree within a tolerance, n
 - the EKF is fresh (started on its feet at the rest height), its landed state is inferred from the
   down radar (no valid range = on the feet) instead of the commander's, and it is sampled at the
   radar frames (10 Hz), the flight's at 50 Hz;
-- the in-flight window is inferred from the truth (``harness.replay.run.in_flight_window_s``), the
+- the in-flight window is inferred from the truth (``harness.replay.figures.in_flight_window_s``), the
   flight's from its mission phases.
 """
 

@@ -87,7 +87,8 @@ def test_px4_replay_of_a_hover_tracks_the_truth(tmp_path, px4_path):
     mis-timed by 0.2 s in the 0.7 m/s climb ~0.1 m/s, so both fail. 0.05 m altitude: the range
     noise ``EKF2_RNG_NOISE`` 0.03 m, truth aiding 0.01 m."""
     from harness.flight.fly import FlyConfig, fly
-    from harness.replay.run import odometry_figures, replay
+    from harness.replay.figures import odometry_figures
+    from harness.replay.run import replay
     from harness.world.sim import AidingMode
 
     out = tmp_path / "flight"

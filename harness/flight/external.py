@@ -13,7 +13,8 @@ import json
 import logging
 import os
 
-from harness.flight.px4 import FlightError, Px4FlightConfig, default_run_dir, proof_metrics, proof_mission, px4_sim_config, run_px4_flight
+from harness.autopilots.px4.session import FlightError, default_run_dir
+from harness.flight.px4 import Px4FlightConfig, proof_metrics, proof_mission, px4_sim_config, run_px4_flight
 from harness.world.sim import AidingMode
 
 

@@ -398,7 +398,8 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
 
 def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
     """Fly on PX4 SITL through the lockstep HIL bridge; the same report as the embedded backend."""
-    from harness.flight.px4 import FlightError, Px4FlightConfig, px4_sim_config, run_px4_flight
+    from harness.autopilots.px4.session import FlightError
+    from harness.flight.px4 import Px4FlightConfig, px4_sim_config, run_px4_flight
     from harness.autopilots.px4.discover import Px4NotFound, Px4VersionError, find_px4
 
     out = Path(cfg.out)

@@ -32,7 +32,6 @@ stall (``LockstepStallError``), the port taken (``PortInUseError``), a mission f
 from __future__ import annotations
 
 import asyncio
-import datetime as _dt
 import logging
 import math
 import threading
@@ -42,31 +41,27 @@ from pathlib import Path
 from typing import Awaitable, Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from harness.autopilots.mavsdk_calls import drain_call_executor, install_call_executor
+from harness.autopilots.mavsdk_calls import install_call_executor
 from harness.autopilots.px4.bridge import BridgeStats, FlowNoiseModel, HilBridge
 from harness.autopilots.px4.discover import OFFBOARD_PORT_BASE, Px4Install, find_px4
 from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner
+from harness.autopilots.px4.session import (
+    PX4_SYS_ID_BASE,
+    FlightError,
+    OdometryStats,
+    check_instance_ports,
+    default_run_dir,
+    hover_params,
+    our_autopilot,
+    raise_if_dead,
+    record_odometry,
+    set_rate,
+    tear_down,
+)
 from harness.world.sim import AidingMode, SimConfig, Simulation
 
 log = logging.getLogger(__name__)
-
-MAV_FRAME_BODY_FRD = 12
-PX4_SYS_ID_BASE = 1
-"""PX4 SITL's MAVLink system id is ``PX4_SYS_ID_BASE + instance`` (rcS: ``MAV_SYS_ID $((px4_instance+1))``)."""
-ODOMETRY_STAMP_WINDOW_S = (-1.0, 0.1)
-"""An ODOMETRY ``time_usec`` must lie within this window of the simulation clock at reception
-(ekf2 stamps the output predictor's IMU sample: a few ms old, never ahead by more than one step
-plus the lockstep pipeline); anything else is from another vehicle or stale."""
-
-
-class FlightError(RuntimeError):
-    """The flight could not be completed; ``result`` holds what was recorded up to the failure."""
-
-    def __init__(self, msg: str, result: "FlightResult | None" = None) -> None:
-        super().__init__(msg)
-        self.result = result
 
 
 def px4_sim_config(aiding: AidingMode = AidingMode.TRUTH, **kw) -> SimConfig:
@@ -161,7 +156,7 @@ class FlightResult:
     sim: object = None
     """The ``harness.world.sim.Simulation`` that flew (scene, mounts, radar frames)."""
     odometry_stats: "OdometryStats | None" = None
-    """ODOMETRY samples received, kept and dropped (``_record_odometry``)."""
+    """ODOMETRY samples received, kept and dropped (``record_odometry``)."""
 
     @property
     def real_time_factor(self) -> float:
@@ -314,108 +309,6 @@ class _Lockstep(threading.Thread):
                                                              "armed": a[:, 12] > 0.5})
 
 
-@dataclass
-class OdometryStats:
-    """What the ODOMETRY recorder kept and dropped."""
-
-    received: int = 0
-    kept: int = 0
-    dropped_out_of_window: int = 0
-    dropped_backwards: int = 0
-
-
-async def _record_odometry(telemetry, rows: list, clock: Callable[[], float] | None = None,
-                           stats: OdometryStats | None = None) -> None:
-    """Append ``(t_s, p_N (3), v_N (3), q_xyzw (4))`` per ODOMETRY sample.
-
-    ``t_s`` is ``time_usec`` (ekf2's sample time on PX4's lockstep clock = simulation time). With
-    ``clock`` (the simulation clock), a sample whose stamp is outside ``ODOMETRY_STAMP_WINDOW_S``
-    of the clock at reception, or not after the previous one, is dropped and counted in ``stats``.
-    """
-    stats = stats if stats is not None else OdometryStats()
-    t_last = -math.inf
-    async for od in telemetry.subscribe_odometry():
-        stats.received += 1
-        t_s = od.time_usec * 1e-6
-        if clock is not None:
-            t_rx = float(clock())
-            lo, hi = ODOMETRY_STAMP_WINDOW_S
-            if not (t_rx + lo <= t_s <= t_rx + hi):
-                stats.dropped_out_of_window += 1
-                if stats.dropped_out_of_window in (1, 10, 100):
-                    log.warning("ODOMETRY stamped %.3f s received at simulation time %.3f s: dropped (%d so far)",
-                                t_s, t_rx, stats.dropped_out_of_window)
-                continue
-        if t_s <= t_last:
-            stats.dropped_backwards += 1
-            continue
-        t_last = t_s
-        v = np.array([od.velocity_body.x_m_s, od.velocity_body.y_m_s, od.velocity_body.z_m_s], float)
-        q = od.q
-        if int(od.child_frame_id) == MAV_FRAME_BODY_FRD and all(math.isfinite(x) for x in (q.w, q.x, q.y, q.z)):
-            v = Rotation.from_quat([q.x, q.y, q.z, q.w]).apply(v)
-        p = (od.position_body.x_m, od.position_body.y_m, od.position_body.z_m)
-        rows.append((t_s, *p, *v, q.x, q.y, q.z, q.w))
-        stats.kept += 1
-
-
-async def _our_autopilot(sdk, sys_id: int, loop_thread: "_Lockstep", timeout_s: float = 60.0):
-    """The MAVSDK ``System`` with MAVLink system id ``sys_id`` (our PX4), ignoring any other.
-
-    ``first_autopilot`` would hand back whichever vehicle spoke first on the port; another flight
-    sending to the same UDP port (same instance) would then be flown and recorded instead."""
-    deadline = time.monotonic() + timeout_s
-    warned: set[int] = set()
-    while True:
-        _raise_if_dead(loop_thread)
-        for s in await sdk.get_systems():
-            sid = int(await s.get_system_id())
-            if sid == sys_id and await s.has_autopilot():
-                return s
-            if sid not in warned and sid != 0:
-                warned.add(sid)
-                log.warning("ignoring MAVLink system %d on the offboard port (ours is %d): another vehicle "
-                            "sends to this port; fly on a free instance", sid, sys_id)
-        if time.monotonic() > deadline:
-            raise FlightError(f"PX4 (MAVLink system {sys_id}) did not show up on the MAVSDK link within "
-                              f"{timeout_s:.0f} s" + (f" (only systems {sorted(warned)} did)" if warned else ""))
-        await asyncio.sleep(0.1)
-
-
-def _check_instance_ports(instance: int) -> None:
-    """Raise ``PortInUseError`` if a UDP port of PX4 ``instance`` is taken (another flight there)."""
-    from harness.autopilots.px4.bridge import PortInUseError
-    from harness.autopilots.px4.discover import check_ports
-
-    taken = [f"{name} {p['proto']} {p['port']}" for name, p in check_ports(instance).items()
-             if not p["free"] and p["proto"] == "udp"]
-    if taken:
-        raise PortInUseError(f"PX4 instance {instance}: port(s) taken ({', '.join(taken)}): another flight or PX4 "
-                             f"uses this instance; choose a free one (`uavsar px4 doctor --instance N`)")
-
-
-def hover_params(sim: Simulation) -> tuple[tuple[str, float], ...]:
-    """PX4 parameters that describe the simulated airframe.
-
-    * ``MPC_THR_HOVER`` = its hover throttle ``sqrt(m g0 / T_max)`` (``VehicleParams.hover_throttle``,
-      0.59), clipped to PX4's range 0.1..0.8;
-    * ``EKF2_MIN_RNG`` = the body origin's height at rest (``VehicleParams.rest_height_m``, ~0.12 m):
-      ekf2 fuses it as the landed height above ground when the range finder has no valid reading
-      (the emulated down radar's floor echo is inside its minimum range) without adding the
-      sensor's lever arm ``EKF2_RNG_POS_Z``, while a valid range in flight gets it; the sensor's
-      own landed distance (0.06 m) would put the landed estimate 0.06 m low against the flown one.
-      The landed flow keeps the parameter file's value (the sensor's distance).
-    """
-    p = sim.vehicle.params
-    return (("MPC_THR_HOVER", round(float(np.clip(p.hover_throttle, 0.1, 0.8)), 3)),
-            ("EKF2_MIN_RNG", round(float(p.rest_height_m), 3)))
-
-
-def default_run_dir(root: Path | str = "runs") -> Path:
-    """``runs/px4-<YYYYmmdd-HHMMSS>``: a fresh directory name for one PX4 run."""
-    return Path(root) / f"px4-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-
-
 async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConfig = Px4FlightConfig(), *,
                   px4: Px4Install | str | None = None) -> FlightResult:
     """Fly ``mission`` (``async def run(drone, ctx)``) against PX4 SITL with the harness simulation.
@@ -450,7 +343,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     run_dir.mkdir(parents=True, exist_ok=True)
     sim = Simulation(config.sim)
     if install is not None:
-        _check_instance_ports(config.instance)
+        check_instance_ports(config.instance)
     runner = None if install is None else Px4Runner(
         install, run_dir, Px4RunConfig(instance=config.instance, speed_factor=config.speed_factor,
                                        extra_params=(*hover_params(sim), *tuple(config.extra_params))))
@@ -485,10 +378,10 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
         loop_thread.start()
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         await sdk.add_any_connection(f"udpin://0.0.0.0:{OFFBOARD_PORT_BASE + config.instance}")
-        system = await _our_autopilot(sdk, PX4_SYS_ID_BASE + config.instance, loop_thread)
+        system = await our_autopilot(sdk, PX4_SYS_ID_BASE + config.instance, loop_thread)
         drone = Drone(system)
-        await _set_rate(drone.telemetry.set_rate_odometry(config.odometry_rate_hz))
-        tasks.append(asyncio.create_task(_record_odometry(drone.telemetry, odo_rows, lambda: loop_thread.t_s,
+        await set_rate(drone.telemetry.set_rate_odometry(config.odometry_rate_hz))
+        tasks.append(asyncio.create_task(record_odometry(drone.telemetry, odo_rows, lambda: loop_thread.t_s,
                                                           odo_stats)))
         tasks.append(asyncio.create_task(_rtf_updater(ctx, loop_thread)))
         mission_task = asyncio.create_task(mission(drone, ctx))
@@ -503,7 +396,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
             raise FlightError(f"mission did not finish within {config.wall_timeout_s:.0f} s of wall time")
         for t in done:
             t.result()  # raises the mission's or the loop's error
-        _raise_if_dead(loop_thread)
+        raise_if_dead(loop_thread)
     except BaseException as e:  # noqa: BLE001 - re-raised below with the recording
         cause = e
         error = f"{type(e).__name__}: {e}"
@@ -527,47 +420,15 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     return result
 
 
-async def tear_down(tasks, thread: threading.Thread, join_timeout_s: float, sdk, runner, bridge,
-                    executor=None) -> None:
-    """End a lockstep run in order, whatever state it is in: cancel and await the asyncio
-    ``tasks`` (their cancellation is all they can raise now), let the blocking MAVSDK calls still
-    running in ``executor`` return (`drain_call_executor`), stop and join the lockstep ``thread``,
-    destroy the MAVSDK server, stop PX4 (``runner`` may be None), close the bridge."""
-    for t in tasks:
-        t.cancel()
-    for t in tasks:
-        try:
-            await t
-        except BaseException:  # noqa: BLE001, S110 - a cancelled task's exit, nothing to keep
-            pass
-    if executor is not None:
-        await drain_call_executor(executor)
-    thread.stop_event.set()
-    if thread.is_alive():
-        thread.join(timeout=join_timeout_s)
-    if sdk is not None:
-        sdk.destroy()
-    if runner is not None:
-        runner.stop()
-    bridge.close()
-
-
 def run_px4_flight(mission: Callable[..., Awaitable[None]], config: Px4FlightConfig = Px4FlightConfig(), *,
                    px4: Px4Install | str | None = None) -> FlightResult:
     """Synchronous :func:`fly_px4` (runs its own event loop)."""
     return asyncio.run(fly_px4(mission, config, px4=px4))
 
 
-def _raise_if_dead(loop_thread: _Lockstep) -> None:
-    if loop_thread.error is not None:
-        raise loop_thread.error
-    if loop_thread.ident is not None and not loop_thread.is_alive() and not loop_thread.stop_event.is_set():
-        raise FlightError("lockstep loop ended unexpectedly")
-
-
 async def _watch(loop_thread: _Lockstep) -> None:
     while True:
-        _raise_if_dead(loop_thread)
+        raise_if_dead(loop_thread)
         await asyncio.sleep(0.1)
 
 
@@ -579,13 +440,6 @@ async def _rtf_updater(ctx, loop_thread: _Lockstep) -> None:
         if w > w_prev:
             ctx.speed_factor = max(0.05, (t - t_prev) / (w - w_prev))
         t_prev, w_prev = t, w
-
-
-async def _set_rate(coro) -> None:
-    try:
-        await asyncio.wait_for(coro, 10.0)
-    except Exception as e:  # noqa: BLE001 - a missing rate is not fatal: PX4 streams odometry anyway
-        log.warning("could not set a telemetry rate: %s", e)
 
 
 # ----------------------------------------------------------------------------- the issue's proof flight
@@ -607,7 +461,13 @@ async def arm_offboard(drone, ctx, *, vehicle_s: float = 120.0):
     turned the vehicle 88 deg during the climb, and it flew its passes along the wrong axis into
     the lab's wall (a proof flight of 2026-12-12).
     """
-    from missions.common import MissionError, OffboardFlight, heading_deg, ned_position, wait_healthy
+    from missions.common import (
+        MissionError,
+        OffboardFlight,
+        heading_deg,
+        ned_position,
+        wait_healthy,
+    )
 
     await wait_healthy(drone, ctx, vehicle_s)
     n, e, d = await ned_position(drone)
@@ -691,10 +551,3 @@ def proof_metrics(result: FlightResult) -> dict:
         "range_sent": result.bridge.range_sent,
         "range_skipped": result.bridge.range_skipped,
     }
-
-
-# public aliases for harness.replay.px4 (the log replay through ekf2 reuses the flight's pieces)
-record_odometry = _record_odometry
-our_autopilot = _our_autopilot
-set_rate = _set_rate
-check_instance_ports = _check_instance_ports

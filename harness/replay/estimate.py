@@ -32,10 +32,15 @@ from typing import Iterator
 import numpy as np
 
 from harness.outputs.jsonio import jsonable as _jsonable
-
 from radar_emulator.dca1000 import Dca1000Error, DcaLayout, read_dca1000
 from uavsar.altimeter import AltimeterParams, AltitudeEstimate, AltitudeTracker
-from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, VelocityEstimate, estimate_ego_velocity
+from uavsar.ego_velocity import (
+    BEST_SOLVER,
+    EgoSolver,
+    EgoVelocityParams,
+    VelocityEstimate,
+    estimate_ego_velocity,
+)
 from uavsar.radar_config import RadarConfig, RadarConfigError, preset
 from uavsar.ticfg import TiCfgError, load_ti_cfg
 

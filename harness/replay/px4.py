@@ -20,7 +20,7 @@ The log's IMU goes to PX4 as ``HIL_SENSOR`` in lockstep (one message, then wait 
 
 PX4 time is ``t_px4 = t_log + offset`` (the pre-roll needs the clock to start before the log);
 the ODOMETRY recorded (``backend.record_odometry``) is shifted back into log time and compared
-with ``/truth/odometry`` by :func:`harness.replay.run.odometry_figures`.
+with ``/truth/odometry`` by :func:`harness.replay.figures.odometry_figures`.
 
 ekf2 runs disarmed throughout: its land detector says "landed" all the time, so its on-ground
 range substitution and ``EKF2_OF_QMIN_GND`` flow gating stay in force in the air as well.
@@ -37,6 +37,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
+from harness.replay.figures import err_stats, interp_truth, odometry_figures
+from harness.replay.inputs import ReplayError
 
 log = logging.getLogger(__name__)
 
@@ -185,7 +188,6 @@ def load_streams(log_path: str | Path, landed_range_m: float):
     truth (attitude by slerp) onto the IMU stamps; returns ``(_LogStreams, truth dict)``."""
     from harness.logs.reader import FlightLogReader
     from harness.logs.schema import Topic
-    from harness.replay.run import ReplayError, _interp_truth
     from harness.world.sensors import MagParams
 
     reader = FlightLogReader(Path(log_path))
@@ -204,7 +206,7 @@ def load_streams(log_path: str | Path, landed_range_m: float):
     t = np.array([r.t_s for r in imu], float)
     if np.any(np.diff(t) <= 0):
         raise ReplayError(f"IMU stamps of {log_path} are not increasing: PX4's lockstep clock cannot go back")
-    tr = _interp_truth(truth, t)
+    tr = interp_truth(truth, t)
     m_N = np.asarray(MagParams().field_N_gauss, float)
     mag = np.einsum("kji,j->ki", tr["R_NB"], m_N)  # m_B = R_NB^T m_N
     q = _slerp_q(truth, t)
@@ -328,7 +330,7 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
     from harness.autopilots.mavsdk_calls import install_call_executor
-    from harness.flight import px4 as be
+    from harness.autopilots.px4 import session as be
     from harness.autopilots.px4.bridge import FlowNoiseModel, HilBridge
     from harness.autopilots.px4.discover import OFFBOARD_PORT_BASE
     from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, read_params
@@ -405,7 +407,7 @@ def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px
     """Replay our flight log ``log_path`` through PX4 SITL's ekf2 (see the module doc).
 
     Returns a dict: ``ekf`` (ekf2's ODOMETRY in log time: ``t_s``, ``p_N_m``, ``v_N_m_s``),
-    ``odometry`` (:func:`harness.replay.run.odometry_figures` against ``/truth/odometry``: velocity MAE
+    ``odometry`` (:func:`harness.replay.figures.odometry_figures` against ``/truth/odometry``: velocity MAE
     per NED axis over the in-flight window, altitude MAE), ``odometry_errors`` (velocity error
     stats per axis), ``px4`` (run folder, bridge and ODOMETRY counts, time offset).
 
@@ -413,13 +415,12 @@ def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px
     ------
     harness.autopilots.px4.discover.Px4NotFound
         No PX4 at ``px4_path`` (or on the usual places).
-    harness.replay.run.ReplayError, MissingTopicError
+    harness.replay.inputs.ReplayError, MissingTopicError
         A log without ``/imu``, ``/aiding/flow`` or ``/truth/odometry``.
     Px4ReplayError
         PX4 died, lockstep stalled, no ODOMETRY (``.partial`` holds what was recorded).
     """
     from harness.autopilots.px4.discover import Px4Install, find_px4
-    from harness.replay.run import _err_stats, odometry_figures
 
     install = px4_path if isinstance(px4_path, Px4Install) else find_px4(px4_path)
     res = asyncio.run(_replay_async(Path(log_path), install, config))
@@ -429,8 +430,8 @@ def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px
     vt = np.column_stack([np.interp(t, truth["t_s"], truth["v_N"][:, k]) for k in range(3)])
     pt = np.column_stack([np.interp(t, truth["t_s"], truth["p_N"][:, k]) for k in range(3)])
     # position: raw difference (ekf2's local origin is where it initialised: x, y from its start)
-    res["odometry_errors"] = {"velocity_N": {ax: _err_stats(v[:, i] - vt[:, i]) for i, ax in enumerate("xyz")},
-                              "position_N": {ax: _err_stats(p[:, i] - pt[:, i]) for i, ax in enumerate("xyz")}}
+    res["odometry_errors"] = {"velocity_N": {ax: err_stats(v[:, i] - vt[:, i]) for i, ax in enumerate("xyz")},
+                              "position_N": {ax: err_stats(p[:, i] - pt[:, i]) for i, ax in enumerate("xyz")}}
     res["ekf"]["p_N_truth_m"] = pt.tolist()
     res["duration_s"] = float(truth["t_s"][-1] - truth["t_s"][0])
     return res

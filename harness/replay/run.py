@@ -32,36 +32,37 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from collections import Counter
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from harness.logs.reader import FlightLogReader, LogWarning, MissingTopicError
-from harness.logs.schema import AdcRecord, LogError, Topic
-from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, estimate_ego_velocity
+from harness.logs.schema import AdcRecord
+from harness.replay.figures import err_stats, interp_truth, odometry_figures
+from harness.replay.inputs import (
+    EkfBackend,
+    Px4ReplayUnavailable,
+    ReplayConfig,
+    ReplayError,
+    ReplayInputs,
+    is_our_log,
+    load_inputs,
+)
+from harness.replay.px4 import Px4ReplayConfig, replay_px4
+from uavsar.ego_velocity import (
+    BEST_SOLVER,
+    EgoSolver,
+    EgoVelocityParams,
+    estimate_ego_velocity,
+)
 from uavsar.measurements import RangeMeasurement
-
-__all__ = ["EkfBackend", "ReplayConfig", "ReplayEkf", "ReplayError", "Px4ReplayUnavailable", "replay", "ReplayInputs"]
 
 log = logging.getLogger(__name__)
 
 
-class ReplayError(LogError):
-    """A log that cannot be replayed (no IMU, no radar data, bad configuration)."""
-
-
-class Px4ReplayUnavailable(ReplayError, NotImplementedError):
-    """``--ekf px4`` cannot run here (no usable PX4 install, or a field log)."""
-
-
-class EkfBackend(str, Enum):
-    EMBEDDED = "embedded"
-    PX4 = "px4"
+__all__ = ["ReplayEkf", "make_embedded_ekf", "replay", "run_replay"]
 
 
 @runtime_checkable
@@ -77,133 +78,6 @@ class ReplayEkf(Protocol):
     def fuse_flow(self, meas) -> Any: ...
     def fuse_range(self, meas: RangeMeasurement) -> Any: ...
     def snapshot(self) -> Any: ...
-
-
-@dataclass(frozen=True)
-class ReplayConfig:
-    """Replay settings.
-
-    ``field_map``: YAML map for field logs (None: the ``calib*.yaml`` beside the bag);
-    ``solver`` / ``ego_params``: the ego-velocity solver and its parameters (None: what the flight
-    used for our logs -- ``SimConfig.ego_solver`` with the down radar's height, the front radar's
-    Doppler resolution and the previous estimate as prior -- and ``BEST_SOLVER`` with the paper's
-    thresholds for field logs); ``nominal_distance_m``: flow distance when no range is logged
-    (cancels in the EKF, see the module doc); ``seed``: for the solver's random sampling;
-    ``landed_at_start``: let the EKF fuse its on-ground pseudo-measurements until the first radar
-    scan (None: True for our logs, which start on the ground; False for hand-held field logs);
-    ``zero_velocity_updates``: while the radar reports the rig at rest, tell the EKF it is landed;
-    ``landed_from_range``: tell the EKF it is landed while the down radar has had no valid range for
-    ``landed_range_gap_s`` (the floor echo is inside its minimum range on the feet; None: True for
-    our logs with ADC) -- the flight's autopilot knew its landed state from its commander, a replay
-    has to infer it; ``score_window_s``: (t0, t1) over which the odometry figures are taken (None:
-    the in-flight window inferred from the truth, see :func:`in_flight_window_s`).
-    """
-
-    field_map: str | Path | None = None
-    solver: EgoSolver | None = None
-    ego_params: EgoVelocityParams | None = None
-    nominal_distance_m: float = 1.0
-    seed: int = 0
-    landed_at_start: bool | None = None
-    zero_velocity_updates: bool = True
-    landed_from_range: bool | None = None
-    landed_range_gap_s: float = 0.3
-    score_window_s: tuple[float, float] | None = None
-    ekf_params: Any = None
-
-    def __post_init__(self) -> None:
-        if self.solver is not None:
-            object.__setattr__(self, "solver", EgoSolver(getattr(self.solver, "value", self.solver)))
-        if not (math.isfinite(self.nominal_distance_m) and self.nominal_distance_m > 0):
-            raise ReplayError(f"nominal_distance_m must be > 0, got {self.nominal_distance_m}")
-        if not (math.isfinite(self.landed_range_gap_s) and self.landed_range_gap_s > 0):
-            raise ReplayError(f"landed_range_gap_s must be > 0, got {self.landed_range_gap_s}")
-        if self.score_window_s is not None and not (len(self.score_window_s) == 2
-                                                    and self.score_window_s[0] < self.score_window_s[1]):
-            raise ReplayError(f"score_window_s must be (t0, t1) with t0 < t1, got {self.score_window_s}")
-
-
-@dataclass(frozen=True)
-class ReplayInputs:
-    """What a log provides, in body FRD: IMU, scans (radar frame), mount, optional ADC, truth."""
-
-    source: str
-    imu_t_s: np.ndarray
-    gyro_B_rad_s: np.ndarray
-    accel_B_m_s2: np.ndarray
-    scan_t_s: np.ndarray
-    scans_N5: tuple[np.ndarray, ...]
-    R_BR: np.ndarray
-    p_BR_B_m: np.ndarray
-    adc: tuple[AdcRecord, ...] = ()
-    truth: dict | None = None
-    sar_windows: tuple = ()
-    sar_points: tuple = ()
-    truth_points: tuple = ()
-    issues: dict = field(default_factory=dict)
-
-
-# ----------------------------------------------------------------------------------- loading
-def _is_our_log(path: Path) -> bool:
-    return path.suffix == ".mcap" or (path.is_dir() and (path / "metadata.yaml").is_file()) or path.suffix == ".db3"
-
-
-def _load_ours(reader: FlightLogReader) -> ReplayInputs:
-    from harness.world.frames import MOUNT_FORWARD
-
-    reader.require([Topic.IMU, Topic.RADAR_FRONT_POINTS],
-                   optional=[Topic.RADAR_DOWN_ADC, Topic.TRUTH_ODOMETRY, Topic.SAR_WINDOW])
-    d = reader.read()
-    imu = d[Topic.IMU.value]
-    pts = d[Topic.RADAR_FRONT_POINTS.value]
-    truth = None
-    odo = d.get(Topic.TRUTH_ODOMETRY.value, [])
-    if odo:
-        truth = {"t_s": np.array([o.t_s for o in odo]), "p_N": np.array([o.p_N for o in odo]),
-                 "v_N": np.array([o.v_N for o in odo]), "q_NB": np.array([o.q_NB_xyzw for o in odo])}
-    return ReplayInputs(
-        source="flight_log", imu_t_s=np.array([r.t_s for r in imu]),
-        gyro_B_rad_s=np.array([r.gyro_B_rad_s for r in imu]).reshape(-1, 3),
-        accel_B_m_s2=np.array([r.accel_B_m_s2 for r in imu]).reshape(-1, 3),
-        scan_t_s=np.array([p.t_s for p in pts]), scans_N5=tuple(p.points_N5 for p in pts),
-        R_BR=np.asarray(MOUNT_FORWARD.R_BR), p_BR_B_m=np.asarray(MOUNT_FORWARD.p_BR_B),
-        adc=tuple(d.get(Topic.RADAR_DOWN_ADC.value, [])), truth=truth,
-        sar_windows=tuple(d.get(Topic.SAR_WINDOW.value, [])), sar_points=tuple(d.get(Topic.SAR_POINTS.value, [])),
-        truth_points=tuple(d.get("/truth/points", [])), issues=reader.issues.as_dict(),
-    )
-
-
-def _load_field(path: Path, cfg: ReplayConfig) -> ReplayInputs:
-    from harness.logs.fieldlog import read_field_log
-
-    run = read_field_log(path, cfg.field_map)
-    return ReplayInputs(
-        source="field_log", imu_t_s=run.imu_t_s, gyro_B_rad_s=run.gyro_B_rad_s, accel_B_m_s2=run.accel_B_m_s2,
-        scan_t_s=np.array([s.t_s for s in run.scans]), scans_N5=tuple(s.points_N5 for s in run.scans),
-        R_BR=run.R_BR, p_BR_B_m=run.p_BR_B_m,
-    )
-
-
-def load_inputs(path: str | Path, cfg: ReplayConfig = ReplayConfig()) -> ReplayInputs:
-    """Read a log for replay (ours or a field log; see the module doc)."""
-    path = Path(path)
-    if not path.exists():
-        raise ReplayError(f"no such log: {path}")
-    if _is_our_log(path):
-        with warnings.catch_warnings():
-            warnings.simplefilter("always", LogWarning)
-            reader = FlightLogReader(path)
-        if Topic.IMU.value in reader.topics:
-            return _load_ours(reader)
-        if path.suffix == ".mcap" and not (cfg.field_map or _field_map_near(path)):
-            reader.require([Topic.IMU, Topic.RADAR_FRONT_POINTS])  # raises MissingTopicError
-    return _load_field(path, cfg)
-
-
-def _field_map_near(path: Path) -> bool:
-    from harness.logs.fieldlog import find_field_map
-
-    return find_field_map(path) is not None
 
 
 # ----------------------------------------------------------------------------------- EKF
@@ -259,11 +133,9 @@ def _replay_px4(log_path: Path, px4_path, cfg: ReplayConfig, px4_config=None) ->
     log_path = Path(log_path)
     if not log_path.exists():
         raise ReplayError(f"no such log: {log_path}")
-    if not _is_our_log(log_path):
+    if not is_our_log(log_path):
         raise Px4ReplayUnavailable(f"--ekf px4 replays our flight logs (.mcap / ROS 2 bag with /imu, /aiding/flow, "
                                    f"/truth/odometry); {log_path} is a field log: use --ekf embedded")
-    from harness.replay.px4 import Px4ReplayConfig, replay_px4
-
     res = replay_px4(log_path, install, px4_config or Px4ReplayConfig(), cfg.score_window_s)
     return {"source": "flight_log", **res}
 
@@ -320,82 +192,6 @@ def _altitudes(adc: tuple[AdcRecord, ...]) -> dict | None:
     ests = [tracker.update(a.adc_CVS, a.t_s) for a in adc]
     return {"t_s": np.array([e.t_s for e in ests]), "zoom_m": np.array([e.range_m for e in ests]),
             "fft_m": np.array([e.range_fft_m for e in ests]), "estimates": ests}
-
-
-def _interp_truth(truth: dict, t: np.ndarray) -> dict:
-    from scipy.spatial.transform import Rotation, Slerp
-
-    tt = truth["t_s"]
-    tc = np.clip(t, tt[0], tt[-1])
-    p = np.column_stack([np.interp(tc, tt, truth["p_N"][:, k]) for k in range(3)])
-    v = np.column_stack([np.interp(tc, tt, truth["v_N"][:, k]) for k in range(3)])
-    R = Slerp(tt, Rotation.from_quat(truth["q_NB"]))(tc) if tt.size > 1 else Rotation.from_quat(np.repeat(truth["q_NB"], tc.size, 0))
-    v_B = R.inv().apply(v)
-    inside = (t >= tt[0]) & (t <= tt[-1])
-    return {"p_N": p, "v_N": v, "v_B": v_B, "R_NB": R.as_matrix(), "inside": inside}
-
-
-def _err_stats(err: np.ndarray) -> dict:
-    """Mean, standard deviation, RMSE, median absolute and max absolute of an error series."""
-    e = np.asarray(err, float)
-    e = e[np.isfinite(e)]
-    if e.size == 0:
-        return {"n": 0}
-    return {"n": int(e.size), "mean": float(e.mean()), "std": float(e.std()), "rmse": float(np.sqrt(np.mean(e**2))),
-            "median_abs": float(np.median(np.abs(e))), "max_abs": float(np.max(np.abs(e)))}
-
-
-IN_FLIGHT_SETTLE_S = 3.0
-"""Seconds after the climb reaches the top the flight report's in-flight window starts: the
-take-off phase of ``missions.common`` holds 2 s after the climb line and 1 s once at altitude."""
-
-
-def in_flight_window_s(truth: dict, margin_m: float = 0.05) -> tuple[float, float]:
-    """The in-flight window of ``uavsar fly``'s report (end of take-off .. start of landing),
-    inferred from the truth when the log carries no mission phases.
-
-    ``h_top`` is the 90th percentile of the truth height ``-p_N[2]``; the window runs from the
-    first time the height is within ``margin_m`` of it plus :data:`IN_FLIGHT_SETTLE_S`, to the
-    last time it is. NaNs when the truth never leaves the ground by more than 0.2 m.
-    """
-    t, h = truth["t_s"], -truth["p_N"][:, 2]
-    if t.size < 2 or np.nanmax(h) - h[0] < 0.2:
-        return float("nan"), float("nan")
-    top = np.flatnonzero(h >= np.percentile(h, 90) - margin_m)
-    return float(t[top[0]] + IN_FLIGHT_SETTLE_S), float(t[top[-1]])
-
-
-def odometry_figures(t_s: np.ndarray, p_N: np.ndarray, v_N: np.ndarray, truth: dict,
-                     window_s: tuple[float, float] | None = None) -> dict:
-    """The flight report's odometry figures (``harness.flight.report.odometry``) for an estimate.
-
-    ``velocity_mae_m_s_axes`` = mean ``|v_est - v_true|`` per NED axis over the window,
-    ``velocity_mae_m_s`` their maximum; ``altitude_mae_m`` = mean ``|z_est - o_z - z_true|`` with
-    ``o`` the median estimate-truth offset before take-off (the estimator's own origin; truth
-    height within 0.1 m of its start, its last second), as the flight report removes it.
-    """
-    t_s, p_N, v_N = (np.asarray(x, float) for x in (t_s, p_N, v_N))
-    w = window_s if window_s is not None else in_flight_window_s(truth)
-    out: dict = {"window_s": [float(w[0]), float(w[1])], "velocity_mae_m_s": float("nan"), "altitude_mae_m": float("nan")}
-    if t_s.size == 0 or truth["t_s"].size < 2 or not all(map(math.isfinite, w)):
-        return out
-    tt = truth["t_s"]
-    vt = np.column_stack([np.interp(t_s, tt, truth["v_N"][:, k]) for k in range(3)])
-    pt = np.column_stack([np.interp(t_s, tt, truth["p_N"][:, k]) for k in range(3)])
-    h = -truth["p_N"][:, 2]
-    t_lift = tt[np.argmax(h > h[0] + 0.1)] if np.any(h > h[0] + 0.1) else tt[-1]
-    # the last second on the ground: a fresh EKF starts at z = 0 and takes ~2 s to settle on its
-    # landed height, a transient the flight's EKF had long finished before take-off
-    before = (t_s <= t_lift) & (t_s >= max(tt[0], t_lift - 1.0))
-    off = np.median(p_N[before] - pt[before], axis=0) if before.any() else np.zeros(3)
-    air = (t_s >= w[0]) & (t_s <= w[1])
-    if not air.any():
-        return out
-    ev = np.abs(v_N[air] - vt[air])
-    out.update({"velocity_mae_m_s_axes": ev.mean(axis=0).tolist(), "velocity_mae_m_s": float(ev.mean(axis=0).max()),
-                "velocity_max_err_m_s": float(ev.max()),
-                "altitude_mae_m": float(np.mean(np.abs(p_N[air, 2] - off[2] - pt[air, 2]))), "n": int(air.sum())})
-    return out
 
 
 def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConfig()) -> dict:
@@ -518,17 +314,17 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
                 "flow_status": dict(flow_status), "range_status": dict(range_status)},
     }
     if inp.truth is not None and inp.truth["t_s"].size:
-        tr = _interp_truth(inp.truth, inp.scan_t_s)
+        tr = interp_truth(inp.truth, inp.scan_t_s)
         ok = tr["inside"]
         err = np.where(ok[:, None], v_B - tr["v_B"], np.nan)
         e_ekf_v = np.where(ok[:, None], ekf_v_a - tr["v_N"], np.nan)
         e_ekf_p = np.where(ok[:, None], ekf_p_a - tr["p_N"], np.nan)
         out["velocity"]["v_B_truth_m_s"] = np.where(ok[:, None], tr["v_B"], np.nan).tolist()
-        out["velocity_error_stats"] = {ax: _err_stats(err[:, i]) for i, ax in enumerate("xyz")}
-        out["velocity_error_stats"]["norm"] = _err_stats(np.linalg.norm(err, axis=1))
+        out["velocity_error_stats"] = {ax: err_stats(err[:, i]) for i, ax in enumerate("xyz")}
+        out["velocity_error_stats"]["norm"] = err_stats(np.linalg.norm(err, axis=1))
         out["odometry_errors"] = {
-            "velocity_N": {ax: _err_stats(e_ekf_v[:, i]) for i, ax in enumerate("xyz")},
-            "position_N": {ax: _err_stats(e_ekf_p[:, i]) for i, ax in enumerate("xyz")},
+            "velocity_N": {ax: err_stats(e_ekf_v[:, i]) for i, ax in enumerate("xyz")},
+            "position_N": {ax: err_stats(e_ekf_p[:, i]) for i, ax in enumerate("xyz")},
             "horizontal_position_final_m": float(np.linalg.norm(e_ekf_p[ok][-1, :2])) if ok.any() else float("nan"),
         }
         out["ekf"]["p_N_truth_m"] = tr["p_N"].tolist()
@@ -537,7 +333,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         a = {"t_s": alt["t_s"].tolist(), "zoom_m": alt["zoom_m"].tolist(), "fft_m": alt["fft_m"].tolist(),
              "valid_fraction": float(np.mean([e.valid for e in alt["estimates"]]))}
         if inp.truth is not None and inp.truth["t_s"].size:
-            tr = _interp_truth(inp.truth, alt["t_s"])
+            tr = interp_truth(inp.truth, alt["t_s"])
             from harness.world.frames import MOUNT_DOWN
 
             # the range along the down radar's boresight to a flat floor at NED z = 0
@@ -545,7 +341,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
             p_R = tr["p_N"] + np.einsum("kij,j->ki", tr["R_NB"], MOUNT_DOWN.p_BR_B)
             truth_m = np.where(tr["inside"] & (axis_N[:, 2] > 0.1), -p_R[:, 2] / np.maximum(axis_N[:, 2], 0.1), np.nan)
             a["truth_m"] = truth_m.tolist()
-            a["table_ii"] = {"fft": _err_stats(alt["fft_m"] - truth_m), "zoom": _err_stats(alt["zoom_m"] - truth_m)}
+            a["table_ii"] = {"fft": err_stats(alt["fft_m"] - truth_m), "zoom": err_stats(alt["zoom_m"] - truth_m)}
         out["altitude"] = a
     if inp.sar_windows:
         out["sar"] = {"t_s": [w.t_s for w in inp.sar_windows], "accepted": [w.accepted for w in inp.sar_windows],
@@ -557,7 +353,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         truth_pts = np.vstack([p.points_N5[:, :3] for p in inp.truth_points])
         pred = np.vstack([p.points_N5[:, :3] for p in inp.sar_points])
         dist, _ = cKDTree(truth_pts).query(pred)
-        out["point_cloud"] = {"error_m": dist.tolist(), "table_iii": _err_stats(dist)}
+        out["point_cloud"] = {"error_m": dist.tolist(), "table_iii": err_stats(dist)}
     return out
 
 
@@ -616,6 +412,3 @@ def replay(
 
         result["report"] = {k: str(v) for k, v in write_report(result, out).items()}
     return result
-
-
-__all__ += ["load_inputs", "run_replay", "MissingTopicError"]

@@ -568,12 +568,6 @@ class Scene:
         kind = np.searchsorted(starts, ids, side="right") - 1
         return np.where(ids < 0, -1, kind)
 
-    def check_pose(self, p_W: np.ndarray, what: str = "radar", t_s: float = 0.0) -> None:
-        """:func:`radar_emulator.geometry.check_pose` on this scene (``SceneError`` if impossible)."""
-        from radar_emulator.geometry import check_pose
-
-        check_pose(self, p_W, what=what, t_s=t_s)
-
     # -- packed geometry (cached; the scene is immutable) --
     @cached_property
     def oriented_boxes(self) -> OrientedBoxes:

@@ -209,7 +209,7 @@ def test_separable_sub_steering_matches_direct_form(radar):
     Tolerance 1e-4 on unit-modulus entries: float32 phases of up to kappa * 0.2 m ~ 600 rad carry
     ~5e-5 rad of rounding; the factorisation itself is exact for constant motion in a frame.
     """
-    from uavsar.sar.beamformers import _az_phase, _cexp, _sub_steering_MKJ
+    from uavsar.sar.beamformers import _az_phase, cexp, sub_steering_MKJ
 
     ap = window(radar, np.array([[5.0, 0.0, 0.0]]), v=(0.05, 0.3, 0.01))
     kappa = wavenumber_two_way_rad_m(radar)
@@ -217,13 +217,13 @@ def test_separable_sub_steering_matches_direct_form(radar):
     q = ap.q_N3.reshape(F, C * V, 3)
     rel = q - q.mean(axis=1, keepdims=True)
     th = np.arcsin(Backprojection().sine_grid())
-    got = _sub_steering_MKJ(rel, th, kappa, C, V)
-    want = _cexp(_az_phase(rel, th, kappa))
+    got = sub_steering_MKJ(rel, th, kappa, C, V)
+    want = cexp(_az_phase(rel, th, kappa))
     assert got.shape == (F, th.size, C * V)
     assert np.max(np.abs(got - want)) < 1e-4
     # a geometry that does not separate (jittered elements) falls back to the direct form exactly
     jit = rel + np.random.default_rng(0).normal(0.0, 1e-4, rel.shape)
-    np.testing.assert_array_equal(_sub_steering_MKJ(jit, th, kappa, C, V), _cexp(_az_phase(jit, th, kappa)))
+    np.testing.assert_array_equal(sub_steering_MKJ(jit, th, kappa, C, V), cexp(_az_phase(jit, th, kappa)))
 
 
 def test_sine_grid_covers_the_half_plane():

@@ -20,7 +20,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_embedded_control import TruthAidedLoop  # noqa: E402
 
-from harness.autopilots.embedded.mavlink_face import global_to_local, local_to_global  # noqa: E402
+from harness.autopilots.embedded.mavlink_face import attach_mavlink, global_to_local, local_to_global  # noqa: E402
 from harness.world.vehicle import GeoOrigin  # noqa: E402
 
 mavsdk = pytest.importorskip("mavsdk.asyncio", reason="mavsdk>=4 (native asyncio API) is required")
@@ -99,7 +99,7 @@ def test_mavsdk_client_flies_the_embedded_autopilot():
     port = free_udp_port()
     loop = TruthAidedLoop(seed=7)
     ap = loop.ap
-    face = ap.attach_mavlink(f"udpout:127.0.0.1:{port}")
+    face = attach_mavlink(ap, f"udpout:127.0.0.1:{port}")
     speed = 2.0
 
     async def mission():

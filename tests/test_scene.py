@@ -285,7 +285,7 @@ def test_check_pose_rejects_inside_near_wall_and_below_floor(make_scene) -> None
         check_pose(scene, [0.0, 0.0, -0.2], what="lidar")
     check_pose(scene, [4.88, 0.0, 1.5])  # 2 cm away is fine
     with pytest.raises(SceneError, match="IWR1843 radar at"):
-        scene.check_pose(np.array([5.0, 0.0, 1.0]), what="IWR1843 radar")
+        check_pose(scene, np.array([5.0, 0.0, 1.0]), what="IWR1843 radar")
     assert list(inside_solid(scene, [[5.05, 0, 1], [5.15, 0, 1], [5.0, 0, 3.1]])) == [True, False, False]
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
         ray_cast(scene, [0, 0, 1], np.zeros((4, 2)))

@@ -220,7 +220,8 @@ class AmbiguousConsensus(NoConsensus):
     (``valid=False, reason=ambiguous``)."""
 
 
-def _invalid(n_rows: int, reason: EgoReason, solver: str, detail: str = "", **kw) -> VelocityEstimate:
+def invalid_estimate(n_rows: int, reason: EgoReason, solver: str, detail: str = "", **kw) -> VelocityEstimate:
+    """A flagged "no estimate": NaN velocity and covariance, no inliers, ``valid=False`` and the reason."""
     text = reason.value if not detail else f"{reason.value}: {detail}"
     return VelocityEstimate(
         v_R_m_s=np.full(3, np.nan), covariance=np.full((3, 3), np.nan), inliers=np.zeros(n_rows, bool),
@@ -507,7 +508,7 @@ def _embed_cov(cov_kk: np.ndarray, planar: bool, vz_var: float) -> np.ndarray:
     return cov
 
 
-def _quality(inlier_ratio: float, cov_33: np.ndarray) -> float:
+def estimate_quality(inlier_ratio: float, cov_33: np.ndarray) -> float:
     """0..1: inlier ratio times ``exp(-sigma_xy / 0.05 m/s)``, ``sigma_xy`` the planar 1-sigma."""
     s = float(np.sqrt(max(0.0, cov_33[0, 0] + cov_33[1, 1])))
     return float(np.clip(inlier_ratio * np.exp(-s / 0.05), 0.0, 1.0))
@@ -594,7 +595,7 @@ def _zero_velocity(cloud: PreparedCloud, planar: bool, params: EgoVelocityParams
     inliers = np.zeros(cloud.n_input, bool)
     inliers[cloud.rows_N[near]] = True
     return VelocityEstimate(
-        v_R_m_s=v, covariance=cov, inliers=inliers, quality=_quality(frac, cov), valid=True, reason="",
+        v_R_m_s=v, covariance=cov, inliers=inliers, quality=estimate_quality(frac, cov), valid=True, reason="",
         n_inliers=int(near.sum()), inlier_ratio=frac, solver=solver, zero_velocity=True,
         condition=cond,
     )
@@ -685,7 +686,7 @@ def estimate_ego_velocity(
     cloud = prepare_points(points, params)
     if not isinstance(cloud, PreparedCloud):
         reason, detail, n_rows = cloud
-        return _invalid(n_rows, reason, name, detail)
+        return invalid_estimate(n_rows, reason, name, detail)
     zv = _zero_velocity(cloud, spec.planar, params, name)
     if zv is not None:
         return zv
@@ -722,10 +723,10 @@ def estimate_ego_velocity(
             else:
                 v_k, inl, w = spec.core(H, y, params, rng)
     except AmbiguousConsensus as e:
-        return _invalid(cloud.n_input, EgoReason.AMBIGUOUS, name, str(e))
+        return invalid_estimate(cloud.n_input, EgoReason.AMBIGUOUS, name, str(e))
     except (NoConsensus, np.linalg.LinAlgError) as e:
         zv = _zero_velocity(cloud, planar, params, name, rival_support=0.0) if spec.gate_r2 else None
-        return zv if zv is not None else _invalid(cloud.n_input, EgoReason.NO_CONSENSUS, name, str(e))
+        return zv if zv is not None else invalid_estimate(cloud.n_input, EgoReason.NO_CONSENSUS, name, str(e))
     if spec.gate_r2:
         # the paper's RANSAC counts detections: at hover its consensus is either v ~ 0, which the
         # R^2 gate then rejects (zero Doppler leaves nothing to explain), or a walker's compact
@@ -744,16 +745,16 @@ def estimate_ego_velocity(
             with np.errstate(all="ignore"):
                 why = _split_gate(H, y, v_k, params, rng, cloud.w_N, prior)
             if why is not None:
-                return _invalid(cloud.n_input, EgoReason.AMBIGUOUS, name, why)
+                return invalid_estimate(cloud.n_input, EgoReason.AMBIGUOUS, name, why)
     n_in = int(inl.sum())
     ratio = n_in / n
     inliers = np.zeros(cloud.n_input, bool)
     inliers[cloud.rows_N[inl]] = True
     common = dict(n_inliers=n_in, inlier_ratio=ratio)
     if n_in < params.min_inliers:
-        return _invalid(cloud.n_input, EgoReason.TOO_FEW_INLIERS, name, f"{n_in} < {params.min_inliers}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.TOO_FEW_INLIERS, name, f"{n_in} < {params.min_inliers}", **common)
     if ratio < params.min_inlier_ratio:
-        return _invalid(cloud.n_input, EgoReason.LOW_INLIER_RATIO, name, f"{ratio:.2f} < {params.min_inlier_ratio}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.LOW_INLIER_RATIO, name, f"{ratio:.2f} < {params.min_inlier_ratio}", **common)
     H_in, y_in, w_in = H[inl], y[inl], w[inl]
     with np.errstate(all="ignore"):
         cond = float(np.linalg.cond(H_in))
@@ -763,9 +764,9 @@ def estimate_ego_velocity(
     r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan")
     common.update(r2=r2, condition=cond)
     if not np.isfinite(cond) or cond > params.max_condition:
-        return _invalid(cloud.n_input, EgoReason.ILL_CONDITIONED, name, f"cond(H) = {cond:.3g} > {params.max_condition}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.ILL_CONDITIONED, name, f"cond(H) = {cond:.3g} > {params.max_condition}", **common)
     if spec.gate_r2 and not (r2 >= params.min_r2):
-        return _invalid(cloud.n_input, EgoReason.LOW_R2, name, f"R^2 = {r2:.3f} < {params.min_r2}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.LOW_R2, name, f"R^2 = {r2:.3f} < {params.min_r2}", **common)
     k = H.shape[1]
     sw = w_in / max(w_in.max(), 1e-12)
     # by object: the detections of one object are not independent measurements: a strong return's
@@ -782,14 +783,14 @@ def estimate_ego_velocity(
     v[:k] = v_k
     cov = _embed_cov(cov_kk, planar, params.planar_vz_var_m2_s2)
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(cov))):
-        return _invalid(cloud.n_input, EgoReason.NOT_FINITE, name, "non-finite solution", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.NOT_FINITE, name, "non-finite solution", **common)
     speed = float(np.linalg.norm(v))
     if speed > params.max_speed_m_s:
-        return _invalid(cloud.n_input, EgoReason.IMPLAUSIBLE_SPEED, name, f"|v| = {speed:.2f} m/s > {params.max_speed_m_s}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.IMPLAUSIBLE_SPEED, name, f"|v| = {speed:.2f} m/s > {params.max_speed_m_s}", **common)
     sigma_worst = float(np.sqrt(max(np.linalg.eigvalsh(cov_kk).max(), 0.0)))
     if sigma_worst > params.max_sigma_m_s:
-        return _invalid(cloud.n_input, EgoReason.TOO_UNCERTAIN, name, f"worst-direction sigma {sigma_worst:.3f} m/s > {params.max_sigma_m_s}", **common)
+        return invalid_estimate(cloud.n_input, EgoReason.TOO_UNCERTAIN, name, f"worst-direction sigma {sigma_worst:.3f} m/s > {params.max_sigma_m_s}", **common)
     return VelocityEstimate(
-        v_R_m_s=v, covariance=cov, inliers=inliers, quality=_quality(ratio, cov), valid=True, reason="",
+        v_R_m_s=v, covariance=cov, inliers=inliers, quality=estimate_quality(ratio, cov), valid=True, reason="",
         solver=name, **common,
     )

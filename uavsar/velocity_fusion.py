@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 from scipy.stats import chi2
 
-from uavsar.ego_velocity import VelocityEstimate, _quality
+from uavsar.ego_velocity import VelocityEstimate, estimate_quality
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ def fuse_velocities(
         v_R_m_s=v_out,
         covariance=cov_out,
         inliers=parts[0].estimate.inliers,
-        quality=_quality(ratio, cov_out),
+        quality=estimate_quality(ratio, cov_out),
         valid=True,
         reason="",
         n_inliers=int(sum(m.estimate.n_inliers for _, m in used)),

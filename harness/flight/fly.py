@@ -352,12 +352,13 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
     sim = Simulation(SimConfig(scene=cfg.scene, seed=cfg.seed, aiding=cfg.aiding, faults=cfg.faults, **impairments))
     from harness.autopilots.embedded.autopilot import AutopilotParams, EmbeddedAutopilot
     from harness.autopilots.embedded.ekf import EkfParams
+    from harness.autopilots.embedded.mavlink_face import attach_mavlink
 
     ekf = EkfParams(**{"range_pos_B_m": tuple(float(x) for x in sim.config.down_mount.p_BR_B),
                        "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
     ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params)
     port = 14540 + cfg.instance
-    ap.attach_mavlink(f"udpout:127.0.0.1:{port}")
+    attach_mavlink(ap, f"udpout:127.0.0.1:{port}")
     rec = FlightRecord()
     recorder = None
     if cfg.log:

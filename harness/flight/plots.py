@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from harness.flight.report import _est_to_truth_offset  # noqa: E402
+from harness.flight.report import est_to_truth_offset  # noqa: E402
 from harness.world.frames import ned_to_enu  # noqa: E402
 from harness.outputs.plots import draw_scene_top, save_figure  # noqa: E402
 
@@ -26,7 +26,7 @@ def top_view(path: Path, sim, rec) -> Path:
     fig, ax = plt.subplots(figsize=(7, 6), dpi=110)
     draw_scene_top(ax, sim.scene)
     pt = ned_to_enu(A["truth_p"]) + sim.start_W
-    pe = ned_to_enu(A["est_p"] - _est_to_truth_offset(rec)) + sim.start_W
+    pe = ned_to_enu(A["est_p"] - est_to_truth_offset(rec)) + sim.start_W
     ax.plot(pt[:, 0], pt[:, 1], color="k", lw=1.5, label="truth")
     ax.plot(pe[:, 0], pe[:, 1], color="tab:red", lw=1.0, ls="--", label="autopilot estimate")
     ax.legend(loc="upper right", fontsize=8)
@@ -49,7 +49,7 @@ def velocity_altitude(path: Path, rec) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     ax = axes[3]
-    off = _est_to_truth_offset(rec)
+    off = est_to_truth_offset(rec)
     ax.plot(A["truth_t"], -A["truth_p"][:, 2], color="k", lw=1.2, label="truth height (CG)")
     ax.plot(A["est_t"], -(A["est_p"][:, 2] - off[2]), color="tab:red", lw=0.9, label="autopilot")
     fr = [f for f in rec.frames if f.range.valid]

@@ -107,7 +107,7 @@ def stability(rec: FlightRecord) -> dict:
         sel = air & (t >= ts[0]) & (t <= ts[-1])
         if sel.any():
             sp = np.stack([np.interp(t[sel], ts, ps[:, k]) for k in range(3)], axis=1)
-            est_offset = _est_to_truth_offset(rec)
+            est_offset = est_to_truth_offset(rec)
             err = p[sel] - (sp - est_offset)
             h = np.linalg.norm(err[:, :2], axis=1)
             out["horizontal_rms_m"] = float(np.sqrt(np.mean(h**2)))
@@ -127,7 +127,7 @@ def stability(rec: FlightRecord) -> dict:
     return out
 
 
-def _est_to_truth_offset(rec: FlightRecord) -> np.ndarray:
+def est_to_truth_offset(rec: FlightRecord) -> np.ndarray:
     """Offset ``est - truth`` of the autopilot's local frame, from the time before take-off.
 
     The autopilot's origin is where its estimator started (ekf2 with range height: z = 0 at the
@@ -158,7 +158,7 @@ def odometry(rec: FlightRecord) -> dict:
         vt = np.stack([np.interp(te, A["truth_t"], A["truth_v"][:, k]) for k in range(3)], axis=1)
         pt = np.stack([np.interp(te, A["truth_t"], A["truth_p"][:, k]) for k in range(3)], axis=1)
         ev = A["est_v"] - vt
-        off = _est_to_truth_offset(rec)
+        off = est_to_truth_offset(rec)
         ep = A["est_p"] - off - pt
         if air.any():
             mae_axis = np.mean(np.abs(ev[air]), axis=0)

@@ -390,9 +390,9 @@ class _RadarPipeline:
                     self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
                 front_adc = ff.adc_CVS if cfg.keep_front_adc else None
             else:
-                from uavsar.ego_velocity import EgoReason, _invalid
+                from uavsar.ego_velocity import EgoReason, invalid_estimate
 
-                vel = _invalid(0, EgoReason.TOO_FEW_POINTS, cfg.ego_solver, "dropped frame")
+                vel = invalid_estimate(0, EgoReason.TOO_FEW_POINTS, cfg.ego_solver, "dropped frame")
             flow = replace(self.integrator.emit(t_emit, vel, rng_m), t_s=t_mid)
         return RadarFrameResult(
             t0_s=t0, t_mid_s=t_mid, flow=flow, range=rng_m, front_adc=front_adc, front_points=pts,

@@ -72,7 +72,7 @@ from enum import Enum
 import numpy as np
 import scipy.optimize
 
-from uavsar.sar.beamformers import RangeWindow, _cexp, _sub_steering_MKJ, range_compress
+from uavsar.sar.beamformers import RangeWindow, cexp, sub_steering_MKJ, range_compress
 from uavsar.sar.geometry import SyntheticAperture, build_aperture, wavenumber_two_way_rad_m
 
 log = logging.getLogger(__name__)
@@ -271,7 +271,7 @@ def refined_aperture(aperture: SyntheticAperture, v_FR_m_s: np.ndarray, phase_F_
     ap = build_aperture(aperture.radar, [blank_CVS] * F, aperture.t0_s, v_FR_m_s, n_frames=F)
     x = aperture.x_NS
     if phase_F_rad is not None and np.any(phase_F_rad):
-        x = (x.reshape(F, -1, x.shape[1]) * _cexp(np.asarray(phase_F_rad))[:, None, None]).reshape(x.shape)
+        x = (x.reshape(F, -1, x.shape[1]) * cexp(np.asarray(phase_F_rad))[:, None, None]).reshape(x.shape)
     return SyntheticAperture(
         ap.radar, x, ap.q_N3, ap.tx_N3, ap.rx_N3, ap.origin_R, ap.t0_s, ap.v_FR_m_s,
         ap.n_frames, ap.n_loops, ap.n_virtual,
@@ -327,7 +327,7 @@ def detect_strong_scatterers(aperture: SyntheticAperture, y_NR: np.ndarray, conf
     dec = max(1, C // 25)  # every dec-th loop: each loop fills its own 8-element array, no grating lobes
     q_FJ3 = aperture.q_N3.reshape(F, C, V, 3)[:, ::dec].reshape(F, -1, 3)
     c_F3 = aperture.q_N3.reshape(F, -1, 3).mean(axis=1)
-    E_FKJ = _sub_steering_MKJ(q_FJ3 - c_F3[:, None, :], th, kappa, q_FJ3.shape[1] // V, V)
+    E_FKJ = sub_steering_MKJ(q_FJ3 - c_F3[:, None, :], th, kappa, q_FJ3.shape[1] // V, V)
     y_FJr = y_NR.reshape(F, C, V, Rf)[:, ::dec][..., cand].reshape(F, -1, cand.size)
     b_FKr = np.matmul(E_FKJ, y_FJr)
     p_FKr = b_FKr.real**2 + b_FKr.imag**2
@@ -395,7 +395,7 @@ def pixel_contributions(aperture: SyntheticAperture, y_NR: np.ndarray, p_P3: np.
     # and small enough for float32 cos/sin
     R -= np.linalg.norm(p, axis=1)[:, None]
     R *= -kappa
-    z *= _cexp(R)
+    z *= cexp(R)
     nb = C // loops_per_block
     Z = z.reshape(p.shape[0], F * nb, loops_per_block * V).sum(axis=-1) * np.float32(1.0 / aperture.n_elements)
     t_CT = radar.chirp_times_s()
@@ -477,7 +477,7 @@ class _Problem:
         D[ry, b] = self.kappa * dq_B2[:, 1]
         D[rp, b] = phi_F[self.f_B]
         psi = self.U_PL @ D
-        W = self.Z_PB * _cexp(psi)
+        W = self.Z_PB * cexp(psi)
         return W.sum(axis=1), W
 
     def loss_grad(self, theta: np.ndarray, dv_mean_2: np.ndarray) -> tuple[float, np.ndarray]:
@@ -540,7 +540,7 @@ def physical_array_angles(aperture: SyntheticAperture, y_NR: np.ndarray, sc: Str
         # each frame's own direction: steer around th_F + offs, sum power over frames and chirps
         ang = th_F[:, None] + offs[None, :]
         ph = kappa * (np.cos(ang)[..., None] * d_V3[None, None, :, 0] + np.sin(ang)[..., None] * d_V3[None, None, :, 1])
-        E_FKV = _cexp(ph)
+        E_FKV = cexp(ph)
         b = np.matmul(E_FKV, y_FCV.astype(np.complex64).transpose(0, 2, 1))  # (F, K, C)
         pw = (b.real**2 + b.imag**2).sum(axis=(0, 2))
         j = int(np.argmax(pw))

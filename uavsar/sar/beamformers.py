@@ -207,7 +207,7 @@ class CartesianImage:
 # steering
 
 
-def _cexp(phase: np.ndarray) -> np.ndarray:
+def cexp(phase: np.ndarray) -> np.ndarray:
     """``exp(j phase)`` as complex64 via float32 cos/sin.
 
     Phases here are at most ``kappa * 17 m ~ 3e4`` rad, where a float32 carries 2e-3 rad: well
@@ -237,7 +237,7 @@ def steering_KN(q_N3: np.ndarray, angles_rad: np.ndarray, kappa_rad_m: float) ->
 
     In-plane steering (:math:`u_z = 0`): the image is the azimuth plane of the image frame.
     """
-    return _cexp(_az_phase(q_N3, angles_rad, kappa_rad_m))
+    return cexp(_az_phase(q_N3, angles_rad, kappa_rad_m))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -299,7 +299,7 @@ def _sub_aperture_count(aperture: SyntheticAperture, max_radius_m: float) -> int
     return C
 
 
-def _sub_steering_MKJ(rel_MJ3: np.ndarray, angles_rad: np.ndarray, kappa_rad_m: float, L: int, V: int) -> np.ndarray:
+def sub_steering_MKJ(rel_MJ3: np.ndarray, angles_rad: np.ndarray, kappa_rad_m: float, L: int, V: int) -> np.ndarray:
     """Steering matrices of M sub-apertures, (M, K, J = L V) complex64, for element offsets
     ``rel_MJ3`` from each sub-aperture centre (L loops of V virtual channels each).
 
@@ -315,10 +315,10 @@ def _sub_steering_MKJ(rel_MJ3: np.ndarray, angles_rad: np.ndarray, kappa_rad_m: 
     b_MV3 = rel[:, 0, :, :] - rel[:, :1, 0, :]
     resid = rel - a_ML3[:, :, None, :] - b_MV3[:, None, :, :]
     if L * V > 2 * (L + V) and kappa_rad_m * float(np.abs(resid).max()) <= 1e-3:
-        A_MKL = _cexp(_az_phase(a_ML3, angles_rad, kappa_rad_m))
-        B_MKV = _cexp(_az_phase(b_MV3, angles_rad, kappa_rad_m))
+        A_MKL = cexp(_az_phase(a_ML3, angles_rad, kappa_rad_m))
+        B_MKV = cexp(_az_phase(b_MV3, angles_rad, kappa_rad_m))
         return np.multiply(A_MKL[:, :, :, None], B_MKV[:, :, None, :]).reshape(M, angles_rad.size, L * V)
-    return _cexp(_az_phase(rel_MJ3, angles_rad, kappa_rad_m))
+    return cexp(_az_phase(rel_MJ3, angles_rad, kappa_rad_m))
 
 
 @dataclass(frozen=True)
@@ -390,7 +390,7 @@ class Backprojection:
         q_MJ3 = aperture.q_N3.reshape(M, J, 3)
         c_M3 = q_MJ3.mean(axis=1)
         th = np.arcsin(self.sine_grid())
-        E_MKJ = _sub_steering_MKJ(q_MJ3 - c_M3[:, None, :], th, kappa, L, V)
+        E_MKJ = sub_steering_MKJ(q_MJ3 - c_M3[:, None, :], th, kappa, L, V)
         b_MKS = np.matmul(E_MKJ, aperture.x_NS.reshape(M, J, S))
         b_MKS *= np.float32(1.0 / aperture.n_elements)
         b_MKR = range_compress(b_MKS, radar, n_fft=S * self.range_upsample, window=self.window)
@@ -452,7 +452,7 @@ class Backprojection:
         v = g[..., 1] * w
         v += g[..., 0]
         R *= -kappa
-        v *= _cexp(R)
+        v *= cexp(R)
         return v.sum(axis=0).reshape(shape)
 
     def __call__(self, aperture: SyntheticAperture) -> CartesianImage:

@@ -12,7 +12,7 @@ The simulation loop calls, for every physics step (250 Hz)::
 
 Everything runs in simulation time; the only wall-clock use is in the commander's offboard and
 auto-disarm timeouts (both clocks must expire, see :mod:`harness.autopilots.embedded.commander`). All
-entry points take one lock, so the MAVLink face's thread (:meth:`EmbeddedAutopilot.attach_mavlink`)
+entry points take one lock, so the MAVLink face's thread (:func:`harness.autopilots.embedded.mavlink_face.attach_mavlink`)
 can send commands and read telemetry while the loop runs.
 """
 
@@ -253,16 +253,8 @@ class EmbeddedAutopilot:
         with self.lock:
             return list(self.commander.events)
 
-    def attach_mavlink(self, url: str = "udpout:127.0.0.1:14540", **kwargs):
-        """Start the MAVLink face (see :class:`harness.autopilots.embedded.mavlink_face.MavlinkFace`); returns it."""
-        from harness.autopilots.embedded.mavlink_face import MavlinkFace
-
-        self.face = MavlinkFace(self, url=url, **kwargs)
-        self.face.start()
-        return self.face
-
     def close(self) -> None:
-        """Stop the MAVLink face, if any."""
+        """Stop the MAVLink face, if one is attached (anything with ``stop()`` in ``face``)."""
         if self.face is not None:
             self.face.stop()
             self.face = None

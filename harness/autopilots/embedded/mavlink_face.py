@@ -61,21 +61,24 @@ import struct
 import threading
 import time
 from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from harness.autopilots.embedded.commander import CommandResult, FlightMode, LandedState, MissionCommand, MissionItem
+from harness.autopilots.embedded.autopilot import EmbeddedAutopilot
+from harness.autopilots.embedded.commander import (
+    CommandResult,
+    FlightMode,
+    LandedState,
+    MissionCommand,
+    MissionItem,
+)
 from harness.autopilots.embedded.control import Setpoint
 from harness.autopilots.embedded.ekf import euler_from_R, quat_to_R
 from harness.world.frames import quat_xyzw_to_wxyz
 from harness.world.vehicle import GeoOrigin
 
-if TYPE_CHECKING:
-    from harness.autopilots.embedded.autopilot import EmbeddedAutopilot
-
-__all__ = ["MavlinkFaceError", "MavlinkFace", "local_to_global", "global_to_local"]
+__all__ = ["MavlinkFaceError", "MavlinkFace", "attach_mavlink", "local_to_global", "global_to_local"]
 
 log = logging.getLogger(__name__)
 
@@ -705,3 +708,11 @@ class MavlinkFace:
         with self.ap.lock:
             self.ap.commander.set_mission_current(int(m.seq))
         self._send_mission_current()
+
+
+def attach_mavlink(ap: EmbeddedAutopilot, url: str = "udpout:127.0.0.1:14540", **kwargs) -> MavlinkFace:
+    """Start a MAVLink face for ``ap`` and attach it (``ap.face``; ``ap.close()`` stops it); returns it."""
+    face = MavlinkFace(ap, url=url, **kwargs)
+    face.start()
+    ap.face = face
+    return face

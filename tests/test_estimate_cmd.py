@@ -11,13 +11,14 @@ import json
 import numpy as np
 import pytest
 
-from harness.replay.estimate import (
-    EstimateInputError,
-    estimate_altitude_file,
-    estimate_velocity_file,
-    read_point_clouds,
+from harness.logs.captures import CaptureError, read_point_clouds
+from harness.replay.estimate import estimate_altitude_file, estimate_velocity_file
+from radar_emulator.adc import (
+    ConstantVelocityPose,
+    Impairments,
+    PointScatterers,
+    synthesize_adc,
 )
-from radar_emulator.adc import ConstantVelocityPose, Impairments, PointScatterers, synthesize_adc
 from radar_emulator.dca1000 import write_dca1000
 from uavsar.radar_config import iwr6843_ods
 
@@ -65,13 +66,13 @@ def test_altitude_bad_frames_flagged_not_raised(tmp_path, rng):
 def test_altitude_wrong_size_file_and_cfg_errors(tmp_path):
     path = tmp_path / "short.bin"
     path.write_bytes(b"\x00" * 1000)
-    with pytest.raises(EstimateInputError, match="whole number of frames"):
+    with pytest.raises(CaptureError, match="whole number of frames"):
         list(estimate_altitude_file(path))
-    with pytest.raises(EstimateInputError, match="no such capture"):
+    with pytest.raises(CaptureError, match="no such capture"):
         list(estimate_altitude_file(tmp_path / "missing.bin"))
-    with pytest.raises(EstimateInputError):
+    with pytest.raises(CaptureError):
         list(estimate_altitude_file(path, cfg=tmp_path / "missing.cfg"))
-    with pytest.raises(EstimateInputError):
+    with pytest.raises(CaptureError):
         list(estimate_altitude_file(path, radar="no-such-radar"))
 
 
@@ -124,10 +125,10 @@ def test_velocity_bad_frames_flagged(tmp_path):
 def test_csv_missing_columns_and_unknown_solver(tmp_path):
     p = tmp_path / "pc.csv"
     p.write_text("frame,x,y,z,v\n0,1,2,3,4\n")
-    with pytest.raises(EstimateInputError, match="t_s"):
+    with pytest.raises(CaptureError, match="t_s"):
         read_point_clouds(p)
     p.write_text("frame,t_s,x,y,z,v\n0,0,1,0,0,0.1\n")
-    with pytest.raises(EstimateInputError, match="unknown solver"):
+    with pytest.raises(CaptureError, match="unknown solver"):
         list(estimate_velocity_file(p, solver="nope"))
 
 
@@ -139,5 +140,5 @@ def test_velocity_from_real_bag(realdata):
     assert len(valid) / len(rows) > 0.95
     assert all(np.isfinite([r["vx_m_s"], r["vy_m_s"], r["vz_m_s"]]).all() for r in valid)
     assert all(b["t_s"] > a["t_s"] for a, b in zip(rows, rows[1:]))
-    with pytest.raises(EstimateInputError, match="no topic"):
+    with pytest.raises(CaptureError, match="no topic"):
         list(estimate_velocity_file(realdata / BAG, topic="/nope"))

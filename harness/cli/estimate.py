@@ -21,12 +21,13 @@ def estimate_altitude_cmd(
     cfg: Optional[Path] = typer.Option(None, help="TI mmWave SDK .cfg with the chirp profile (overrides the preset's)."),
 ) -> None:
     """One JSON line per frame: the altitude (range FFT + ZoomFFT), its quality and its valid flag."""
-    from harness.replay.estimate import EstimateInputError, estimate_altitude_file
+    from harness.logs.captures import CaptureError
+    from harness.replay.estimate import estimate_altitude_file
 
     try:
         for row in estimate_altitude_file(file, radar=radar, cfg=cfg):
             typer.echo(json.dumps(_jsonable(row)))
-    except (EstimateInputError, FileNotFoundError) as exc:
+    except (CaptureError, FileNotFoundError) as exc:
         fail(str(exc))
 
 
@@ -38,10 +39,11 @@ def estimate_velocity_cmd(
     solver: str = typer.Option("mlesac_wls_2d", help="Ego-velocity solver (see uavsar.ego_velocity.EgoSolver)."),
 ) -> None:
     """One JSON line per frame: the ego-velocity, its uncertainty, quality and valid flag."""
-    from harness.replay.estimate import EstimateInputError, estimate_velocity_file
+    from harness.logs.captures import CaptureError
+    from harness.replay.estimate import estimate_velocity_file
 
     try:
         for row in estimate_velocity_file(file, radar=radar, topic=topic, solver=solver):
             typer.echo(json.dumps(_jsonable(row)))
-    except (EstimateInputError, FileNotFoundError, ValueError) as exc:
+    except (CaptureError, FileNotFoundError, ValueError) as exc:
         fail(str(exc))

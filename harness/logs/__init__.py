@@ -5,6 +5,7 @@
 - :mod:`harness.logs.writer`: :class:`FlightLogWriter` (chunked MCAP, crash-tolerant).
 - :mod:`harness.logs.reader`: :class:`FlightLogReader` (our MCAP and ROS 2 db3 logs).
 - :mod:`harness.logs.fieldlog`: ROS 1 / ROS 2 field bags with a YAML topic / extrinsics map.
+- :mod:`harness.logs.captures`: captures users bring (DCA1000 ADC, CSV / NPZ / bag point clouds).
 
 See ``docs/logs.md``.
 """

@@ -6,20 +6,9 @@ import shutil
 import numpy as np
 import pytest
 
-from harness.dataset.build import (
-    build_dataset,
-    emulate_scan,
-    regenerate_sample,
-    relabel_dataset,
-)
+from harness.dataset.build import build_dataset, emulate_scan, regenerate_sample, relabel_dataset
 from harness.dataset.manifest import load_split
-from harness.dataset.masks import (
-    DatasetError,
-    MaskPreset,
-    lidar_slice,
-    make_mask,
-    visible_lidar,
-)
+from harness.dataset.masks import DatasetError, MaskPreset, lidar_slice, make_mask, visible_lidar
 from harness.dataset.scenes import SceneKind, random_scene
 from radar_emulator.geometry import check_pose
 from radar_emulator.materials import BUILTIN_MATERIALS as MAT

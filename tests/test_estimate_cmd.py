@@ -13,12 +13,7 @@ import pytest
 
 from harness.logs.captures import CaptureError, read_point_clouds
 from harness.replay.estimate import estimate_altitude_file, estimate_velocity_file
-from radar_emulator.adc import (
-    ConstantVelocityPose,
-    Impairments,
-    PointScatterers,
-    synthesize_adc,
-)
+from radar_emulator.adc import ConstantVelocityPose, Impairments, PointScatterers, synthesize_adc
 from radar_emulator.dca1000 import write_dca1000
 from uavsar.radar_config import iwr6843_ods
 

@@ -9,14 +9,10 @@ from scipy.spatial.transform import Rotation
 from harness.dataset.build import N_FRAMES, scene_parts
 from harness.dataset.masks import lidar_truth
 from harness.dataset.scenes import SceneKind
+from harness.flight.checks import evaluate_checks
 from harness.flight.pointcloud import FlightPointClouds
-from harness.flight.report import FlightRecord, evaluate_checks
-from harness.world.frames import (
-    MOUNT_FORWARD,
-    R_NB_from_R_WB,
-    R_WB_level,
-    enu_to_ned,
-)
+from harness.flight.record import FlightRecord
+from harness.world.frames import MOUNT_FORWARD, R_NB_from_R_WB, R_WB_level, enu_to_ned
 from harness.world.pose_history import mounted_pose
 from missions.common import Check
 from radar_emulator.adc import Impairments

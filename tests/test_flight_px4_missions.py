@@ -26,9 +26,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from harness.autopilots.px4.session import OdometryStats, check_instance_ports, hover_params, record_odometry
 from harness.autopilots.px4.bridge import PortInUseError
 from harness.autopilots.px4.discover import check_ports
+from harness.autopilots.px4.session import OdometryStats, check_instance_ports, hover_params, record_odometry
 from harness.world.sim import AidingMode, SimConfig, Simulation
 
 INSTANCE = 5

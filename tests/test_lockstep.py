@@ -2,7 +2,7 @@
 
 A fake simulation and autopilot (named as such) stand in for the real ones: what is tested is the
 thread's stepping (it stands still until granted, stops exactly at the grant, runs free once
-released) and the mission side's waits (``_Lockstep.advance`` refuses to move the clock before
+released) and the mission side's waits (``Lockstep.advance`` refuses to move the clock before
 the autopilot holds the mission's setpoint, and fails with a clear error instead of hanging).
 The real loop is flown end to end in tests/test_sweep.py and tests/test_flight_embedded.py.
 """
@@ -16,8 +16,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from harness.flight.report import FlightRecord
-from harness.flight.fly import _Lockstep, _PhysicsThread
+from harness.flight.lockstep import Lockstep, PhysicsThread
+from harness.flight.record import FlightRecord
 from missions.common import MissionContext, MissionError
 
 RATE_HZ = 250.0
@@ -68,7 +68,7 @@ def _wait_for(pred, timeout_s: float = 5.0) -> bool:
 
 def test_physics_stands_still_until_granted_and_stops_exactly_there():
     sim = FakeSim()
-    th = _PhysicsThread(sim, FakeAutopilot(), FlightRecord(), max_rtf=1000.0, lockstep=True)
+    th = PhysicsThread(sim, FakeAutopilot(), FlightRecord(), max_rtf=1000.0, lockstep=True)
     th.start()
     try:
         time.sleep(0.1)
@@ -87,8 +87,8 @@ def test_physics_stands_still_until_granted_and_stops_exactly_there():
 
 def test_advance_waits_for_the_setpoint_then_runs_whole_steps():
     sim, ap = FakeSim(), FakeAutopilot()
-    th = _PhysicsThread(sim, ap, FlightRecord(), max_rtf=1000.0, lockstep=True)
-    ls = _Lockstep(sim, th, ap, timeout_s=1.0)
+    th = PhysicsThread(sim, ap, FlightRecord(), max_rtf=1000.0, lockstep=True)
+    ls = Lockstep(sim, th, ap, timeout_s=1.0)
     ctx = MissionContext(clock=lambda: sim.t_s, advance=ls.advance)
     ls.ctx = ctx
     th.start()

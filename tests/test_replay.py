@@ -8,12 +8,12 @@ import warnings
 import numpy as np
 import pytest
 
-from harness.world.frames import MOUNT_FORWARD
 from harness.logs.reader import LogWarning, MissingTopicError
 from harness.logs.schema import Topic
 from harness.logs.writer import FlightLogWriter
 from harness.replay.inputs import Px4ReplayUnavailable, ReplayConfig, ReplayError
 from harness.replay.run import replay
+from harness.world.frames import MOUNT_FORWARD
 
 G = 9.80665
 

@@ -135,7 +135,8 @@ def test_lidar_surface_checkpoint_draws_the_surfaces_on_unseen_scenes():
 
 
 def test_inference_under_10_ms_on_one_thread():
-    from harness.bench.timing import one_core, time_ms
+    from harness.bench.timing import time_ms
+    from harness.world.threads import one_core
 
     torch.manual_seed(0)
     path_model = UNet3().eval()

@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
-from harness.bench.timing import one_core, time_ms
 from harness.bench.imaging import EmulatedWindow, emulate_window, measure_backprojection, target_at
+from harness.bench.timing import time_ms
+from harness.world.threads import one_core
 from radar_emulator.adc import ConstantVelocityPose, Impairments
 from uavsar.radar_config import RadarConfig, iwr1843
 from uavsar.sar.autofocus import AutofocusConfig, AutofocusKind, OdometryUncertainty, autofocus

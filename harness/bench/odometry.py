@@ -350,7 +350,8 @@ def _summary(rows: list[_FrameResult], solvers, paper: EgoSolver, best: EgoSolve
 
 def _frame_ms(radar_down, radar_front, keep: dict, solver: EgoSolver, repeats: int) -> float:
     """Median time of altitude (tracker update on a fresh tracker) + velocity for one frame pair [ms]."""
-    from harness.bench.timing import one_core, time_ms
+    from harness.bench.timing import time_ms
+    from harness.world.threads import one_core
 
     params = EgoVelocityParams(doppler_resolution_m_s=radar_front.velocity_resolution_m_s)
     rng = np.random.default_rng(0)
@@ -422,7 +423,7 @@ def bench_odometry(
     rows: list[_FrameResult] = []
     keep: dict = {}
     run_ss = ss_runs.spawn(len(order))
-    from harness.bench.timing import one_core
+    from harness.world.threads import one_core
 
     with one_core(), Progress(TextColumn("odometry {task.description}"), BarColumn(), MofNCompleteColumn(),
                               TimeElapsedColumn(), console=Console(stderr=True), disable=not progress,

@@ -19,7 +19,7 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from harness.bench.timing import one_core
+from harness.world.threads import one_core
 
 
 def _profile(t: float, t0: float, p0: np.ndarray, left: np.ndarray, h: float, speed: float, leg: float, ramp: float):

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.bench.timing import one_core, time_ms
+from harness.bench.timing import time_ms
 from harness.dataset.manifest import load_manifest, load_split
 from harness.dataset.masks import DatasetError, MaskPreset, visible_lidar
+from harness.world.threads import one_core
 from uavsar.pointcloud.infer import PointCloudModel, mask_to_points, threshold_points
 from uavsar.pointcloud.metrics import chamfer_distance_m, modified_hausdorff_m
 

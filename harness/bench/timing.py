@@ -1,38 +1,16 @@
-"""Benchmarks behind ``uavsar bench ...``: shared timing helpers and the emulator benchmark.
+"""Shared timing helpers of the benchmarks behind ``uavsar bench ...``.
 
-Every benchmark runs on one core (BLAS and OpenMP pools limited to one thread) and reports
-medians over repeats, with ratios measured side by side in the same run, since the machine is
-shared and noisy.
+Every benchmark runs on one core (BLAS and OpenMP pools limited to one thread,
+:func:`harness.world.threads.one_core`) and reports medians over repeats, with ratios measured side
+by side in the same run, since the machine is shared and noisy.
 """
 
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from typing import Callable
 
 import numpy as np
-
-
-@contextmanager
-def one_core():
-    """Limit BLAS/OpenMP thread pools (and torch) to one thread inside the block."""
-    from threadpoolctl import threadpool_limits
-
-    torch_threads = None
-    try:
-        import torch
-
-        torch_threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
-    with threadpool_limits(limits=1):
-        yield
-    if torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(torch_threads)
 
 
 def time_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> dict:
@@ -50,74 +28,3 @@ def time_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> dict:
         cs[i] = (time.process_time() - c0) * 1e3
     return {"median": float(np.median(ts)), "p10": float(np.percentile(ts, 10)), "p90": float(np.percentile(ts, 90)),
             "cpu_median": float(np.median(cs))}
-
-
-def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -> dict:
-    """One IWR1843 frame (100 x 8 x 90, ``n_scatterers`` scatterers) and one IWR6843-ODS frame.
-
-    The front radar's scatterers are those the lab scene shows from its start pose (topped up
-    with random points in the field of view if the scene shows fewer); the down radar sees the
-    lab floor from 1.5 m. ``front_frame_ms`` is ADC synthesis of the 2,000 scatterers;
-    ``front_frame_with_visibility_ms`` adds the scene's visibility and occlusion query.
-    """
-    from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, R_WB_level
-    from harness.world.pose_history import mounted_pose
-    from radar_emulator.adc import Impairments, PointScatterers, synthesize_adc
-    from radar_emulator.emulator import EmulatorParams, RadarEmulator
-    from radar_emulator.scatterers import SceneScatterers
-    from radar_emulator.scene import load_scene
-    from uavsar.radar_config import iwr1843, iwr6843_ods
-
-    rng = np.random.default_rng(seed)
-    scene = load_scene("lab")
-    scat = SceneScatterers(scene, np.random.default_rng(seed))
-    start = scene.start
-    yaw = float(start.yaw_rad) if start else 0.0
-    R_WB = R_WB_level(yaw)
-    p_WB = np.array([*(start.position_xy if start else (0.0, 0.0)), 1.5])
-    v_W = 0.5 * np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    front, down = iwr1843(), iwr6843_ods()
-    pose_f = mounted_pose(p_WB, v_W, R_WB, MOUNT_FORWARD)
-    pose_d = mounted_pose(p_WB, v_W, R_WB, MOUNT_DOWN)
-    emu_f = RadarEmulator(front, scat, rng, Impairments(), EmulatorParams(max_scatterers=n_scatterers))
-    emu_d = RadarEmulator(down, scat, rng, Impairments(), EmulatorParams(max_scatterers=n_scatterers))
-    vis = emu_f.visible(pose_f, 0.0)
-    pos, amp = np.asarray(vis.pos_W), np.asarray(vis.amp)
-    if len(amp) < n_scatterers:  # top up to the benchmark's count with points in front of the radar
-        k = n_scatterers - len(amp)
-        p_R, R_WR = pose_f(np.array([0.0]))
-        local = np.c_[rng.uniform(1, 11, k), rng.uniform(-4, 4, k), rng.uniform(-1, 1, k)]
-        pos = np.vstack([pos, local @ R_WR[0].T + p_R[0]])
-        amp = np.concatenate([amp, np.full(k, np.median(amp) if len(amp) else 0.1)])
-    pts = PointScatterers(pos[:n_scatterers], amp[:n_scatterers], None, rng.uniform(0, 2 * np.pi, n_scatterers))
-    # the frame's largest product alone (3 real (800 x 2000) @ (2000 x 90) float32 matmuls): how fast
-    # this host's core is right now; the same code has measured 24 and 32 ms here with this figure
-    # at 7.6 and 10.0 ms
-    P = np.ones((3, front.adc_shape[0] * front.adc_shape[1], n_scatterers), np.float32)
-    B = np.ones((3, n_scatterers, front.adc_shape[2]), np.float32)
-    with one_core():
-        t_gemm = time_ms(lambda: np.matmul(P, B), repeats)
-        t_front = time_ms(lambda: synthesize_adc(front, pose_f, 0.0, pts, rng), repeats)
-        t_front_vis = time_ms(lambda: emu_f.frame(pose_f, 0.0), repeats)
-        t_down = time_ms(lambda: emu_d.frame(pose_d, 0.0), repeats)
-    period_ms = front.frame.frame_period_s * 1e3
-    return {
-        "front_frame_ms": t_front["median"],
-        "front_frame_ms_p90": t_front["p90"],
-        "front_frame_cpu_ms": t_front["cpu_median"],
-        "front_frame_with_visibility_ms": t_front_vis["median"],
-        "host_sgemm_ms": t_gemm["median"],
-        "front_frame_to_sgemm_ratio": t_front["median"] / t_gemm["median"],
-        "down_frame_ms": t_down["median"],
-        "down_scatterers": int(emu_d.frame(pose_d, 0.0).n_scatterers),
-        "frame_period_ms": period_ms,
-        "front_frame_to_period_ratio": t_front["median"] / period_ms,
-        "both_frames_to_period_ratio": (t_front_vis["median"] + t_down["median"]) / period_ms,
-        "scatterers": int(n_scatterers),
-        "front_adc_shape": list(front.adc_shape),
-        "down_adc_shape": list(down.adc_shape),
-        "target_front_frame_ms": 30.0,
-        "meets_target": bool(t_front["median"] <= 30.0),
-        "repeats": repeats,
-        "threads": 1,
-    }

@@ -80,6 +80,6 @@ def bench_emulator(
     scatterers: int = typer.Option(2000, help="Scatterers in the front radar's frame."),
 ) -> None:
     """Time one IWR1843 and one IWR6843-ODS frame; report the ratio to the frame period."""
-    from harness.bench.timing import bench_emulator as run
+    from harness.bench.emulator import bench_emulator as run
 
     emit_bench(run(repeats=repeats, n_scatterers=scatterers), json_out)

@@ -11,17 +11,7 @@ import sys
 
 import typer
 
-from harness.cli import (
-    bench,
-    dataset,
-    estimate,
-    fly,
-    px4,
-    replay,
-    snapshot,
-    sweep,
-    train,
-)
+from harness.cli import bench, dataset, estimate, fly, px4, replay, snapshot, sweep, train
 from harness.cli.common import EXIT_USAGE, UsageError
 
 app = typer.Typer(

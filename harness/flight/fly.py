@@ -3,7 +3,7 @@
 The simulation (vehicle, sensors, emulated radars and estimators) runs in a thread; the mission
 script runs in the asyncio loop and talks to the autopilot through the real MAVSDK client, exactly
 as it would to PX4 or a real vehicle. Mission waits are in vehicle time (``ctx.clock`` is the
-simulation clock). By default the two run in lockstep (:class:`_Lockstep`): the simulation moves
+simulation clock). By default the two run in lockstep (:class:`Lockstep`): the simulation moves
 only while the mission waits, so a seed flies the same flight however loaded the machine is.
 With ``lockstep=False`` the simulation runs as fast as it can, capped at ``max_rtf`` times real
 time so that the mission's setpoint stream stays dense in vehicle time.
@@ -18,7 +18,6 @@ import asyncio
 import json
 import logging
 import math
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from enum import Enum
@@ -26,7 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.flight.report import FlightRecord, evaluate_checks, odometry, sar_windows, stability
+from harness.flight.checks import evaluate_checks
+from harness.flight.lockstep import Lockstep, PhysicsThread
+from harness.flight.record import FlightRecord
+from harness.flight.report import odometry, sar_windows, stability
 from harness.world.sim import AidingMode, Fault, SimConfig, Simulation
 from radar_emulator.adc import Impairments
 
@@ -75,170 +77,9 @@ class FlyConfig:
     px4_params: tuple[tuple[str, float], ...] = ()
     """PX4 parameters set after the version's file (PX4 backend only)."""
     lockstep: bool = True
-    """Embedded backend: the vehicle clock moves only while the mission waits (``_Lockstep``), so
+    """Embedded backend: the vehicle clock moves only while the mission waits (``Lockstep``), so
     a seed flies the same flight every time; False: the simulation runs free, paced at
     ``max_rtf``, and the mission streams setpoints in wall time."""
-
-
-class _PhysicsThread(threading.Thread):
-    """Steps the simulation and the embedded autopilot; records truth and estimates at 50 Hz.
-
-    Free-running (paced at ``max_rtf``), or in lockstep (``lockstep=True``): it steps only up to
-    the physics step the mission granted (:meth:`grant`) and then stands still, so that what the
-    mission sees and sends lands on the same physics steps in every run of a seed.
-    """
-
-    def __init__(self, sim: Simulation, ap, rec: FlightRecord, max_rtf: float, log_writer=None,
-                 lockstep: bool = False) -> None:
-        super().__init__(name="uavsar-physics", daemon=True)
-        self.sim, self.ap, self.rec, self.max_rtf = sim, ap, rec, max_rtf
-        self.stop_event = threading.Event()
-        self.error: BaseException | None = None
-        self.log_writer = log_writer
-        self._t_wall0 = time.monotonic()
-        self._cond = threading.Condition()
-        self._granted: int | None = 0 if lockstep else None  # physics steps; None: free-running
-        self.steps = 0
-
-    def grant(self, steps: int) -> None:
-        """Lockstep: run until ``steps`` physics steps in all."""
-        with self._cond:
-            self._granted = int(steps)
-            self._cond.notify_all()
-
-    def release(self) -> None:
-        """Leave lockstep: run free (paced) from now on."""
-        with self._cond:
-            self._granted = None
-            self._cond.notify_all()
-
-    def stop(self) -> None:
-        self.stop_event.set()
-        with self._cond:
-            self._cond.notify_all()
-
-    def run(self) -> None:
-        try:
-            sim, ap = self.sim, self.ap
-            u = np.zeros(4)
-            k = 0
-            decim = max(1, int(round(sim.config.physics_rate_hz / 50.0)))
-            t_wall0 = time.monotonic()
-            t_sim0 = sim.t_s
-            while not self.stop_event.is_set():
-                with self._cond:
-                    paced_before = self._granted is None
-                    while self._granted is not None and k >= self._granted and not self.stop_event.is_set():
-                        self._cond.wait(0.05)
-                    locked = self._granted is not None
-                if self.stop_event.is_set():
-                    break
-                if not locked and not paced_before:  # just released: pace from here
-                    t_wall0, t_sim0 = time.monotonic(), sim.t_s
-                out = sim.step(u)
-                u = ap.step(out)
-                k += 1
-                self.steps = k
-                if k % decim == 0:
-                    s = out.state
-                    od = ap.odometry()
-                    self.rec.add_truth(s.t_s, s.p_N, s.v_N, s.q_NB, s.on_ground)
-                    self.rec.add_estimate(s.t_s, od.p_N, od.v_N, od.q_NB, od.armed)
-                if self.log_writer is not None:
-                    self.log_writer.on_step(out, ap)
-                if locked:
-                    continue
-                # pace: never more than max_rtf x real time
-                ahead = (sim.t_s - t_sim0) / self.max_rtf - (time.monotonic() - t_wall0)
-                if ahead > 0.002:
-                    time.sleep(ahead)
-        except BaseException as exc:  # surfaced by the runner
-            self.error = exc
-            log.exception("physics thread failed")
-
-
-class _Lockstep:
-    """The mission's side of lockstep: ``MissionContext.advance``.
-
-    ``advance(s)``: (1) wait until the autopilot holds the setpoint the mission last sent
-    (``ctx.expected_setpoint``; the physics must not move on before a command has landed), (2)
-    grant the physics thread the steps of ``s`` (rounded up to whole 4 ms steps, at least one)
-    and wait for it to stand still there, (3) ask the MAVLink face for a burst of every stream
-    from that state followed by a numbered marker, and wait until MAVSDK delivers the marker:
-    MAVSDK hands on messages in the order they came, so whatever telemetry the mission reads
-    next describes the state it stopped at, however slow the machine. Each step is bounded in
-    wall time; a stalled simulation or link is an error, not a hang.
-    """
-
-    def __init__(self, sim: Simulation, physics: _PhysicsThread, ap, timeout_s: float = 30.0) -> None:
-        self.sim, self.physics, self.ap, self.timeout_s = sim, physics, ap, timeout_s
-        self.ctx = None
-        self.marker_seen = 0
-        self._matched = None
-        self._dt = 1.0 / sim.config.physics_rate_hz
-
-    async def watch_markers(self, drone) -> None:
-        """Background task: the newest lockstep marker MAVSDK delivered."""
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-
-        from harness.autopilots.embedded.mavlink_face import LOCKSTEP_MARKER
-
-        name = LOCKSTEP_MARKER.decode()
-        async for msg in MavlinkDirectAsync(drone.system).subscribe_message("NAMED_VALUE_INT"):
-            try:
-                fields = json.loads(msg.fields_json)
-            except ValueError:
-                continue
-            if str(fields.get("name", "")).rstrip("\x00") == name:
-                self.marker_seen = int(fields.get("value", 0))
-
-    async def _until(self, done, what: str) -> None:
-        wall_end = time.monotonic() + self.timeout_s
-        while not done():
-            if self.physics.error is not None:
-                raise RuntimeError(f"simulation failed: {self.physics.error!r}")
-            if time.monotonic() > wall_end:
-                from missions.common import MissionError
-
-                raise MissionError(f"lockstep: {what} within {self.timeout_s:.0f} s wall (t={self.sim.t_s:.3f} s)")
-            await asyncio.sleep(0.0005)
-
-    def _holds_expected(self) -> bool:
-        exp = self.ctx.expected_setpoint if self.ctx is not None else None
-        if exp is None:
-            return True
-        sp = self.ap.offboard_setpoint()
-        if sp is None:
-            return False
-        p, v, yaw_deg = exp
-        # MAVLink carries float32: the setpoint sent is the float32 of the mission's, to its last
-        # bit. A looser match (it was 1 mm) also takes the previous setpoint where a ramp moves
-        # less than that in a tick, and which of the two is flown then depends on timing
-        dyaw = (math.radians(yaw_deg) - sp.yaw_rad + math.pi) % (2 * math.pi) - math.pi
-        if (np.allclose(sp.p_N, p, rtol=1e-6, atol=1e-7) and np.allclose(sp.v_N, v, rtol=1e-6, atol=1e-7)
-                and abs(dyaw) < 1e-6):
-            self._matched = sp  # the very object checked: a later arrival cannot slip in between
-            return True
-        return False
-
-    async def advance(self, vehicle_s: float) -> None:
-        self._matched = None
-        await self._until(self._holds_expected, "the autopilot did not receive the mission's setpoint")
-        # fly exactly that setpoint until the next advance: a late repeat of the previous one from
-        # MAVSDK's offboard thread must not overwrite it mid-step
-        self.ap.latch_offboard_setpoint(self._matched)
-        steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
-        self.physics.grant(steps)
-        await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
-        face = self.ap.face
-        if face is not None:
-            n = face.request_burst()
-            await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
-        # the setpoint in force, sampled at every clock step (holds and polls send nothing new;
-        # the tracking figures interpolate the record)
-        exp = self.ctx.expected_setpoint if self.ctx is not None else None
-        if exp is not None:
-            self.ctx.record_setpoint(exp[0], exp[1])
 
 
 def _progress(cfg: FlyConfig):
@@ -251,8 +92,8 @@ def _progress(cfg: FlyConfig):
     )
 
 
-async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: _PhysicsThread, url: str,
-                       lockstep: _Lockstep | None = None) -> tuple[list, list, str]:
+async def _fly_mission(cfg: FlyConfig, mission_mod, sim: Simulation, physics: PhysicsThread, url: str,
+                       lockstep: Lockstep | None = None) -> tuple[list, list, str]:
     from harness.autopilots.mavsdk_calls import drain_call_executor, install_call_executor
     from missions.common import MissionContext, connect
 
@@ -337,7 +178,7 @@ def fly(cfg: FlyConfig) -> dict:
     # another order, and the last bits of a flight would depend on the machine's or the executor's
     # thread settings (Ray runs its tasks with OMP_NUM_THREADS=1: 2 of 15 runs of the example
     # sweep differed from the local pool's in the 8th digit)
-    from harness.bench.timing import one_core
+    from harness.world.threads import one_core
 
     with one_core():
         return _fly_embedded(cfg, mission_mod)
@@ -367,8 +208,8 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
         recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz,
                                      metadata={"mission": cfg.mission, "backend": cfg.backend.value, "scene": cfg.scene,
                                                "seed": str(cfg.seed)})
-    physics = _PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder, lockstep=cfg.lockstep)
-    lockstep = _Lockstep(sim, physics, ap) if cfg.lockstep else None
+    physics = PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder, lockstep=cfg.lockstep)
+    lockstep = Lockstep(sim, physics, ap) if cfg.lockstep else None
     physics.start()
     try:
         phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}",
@@ -399,9 +240,9 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
 
 def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
     """Fly on PX4 SITL through the lockstep HIL bridge; the same report as the embedded backend."""
+    from harness.autopilots.px4.discover import Px4NotFound, Px4VersionError, find_px4
     from harness.autopilots.px4.session import FlightError
     from harness.flight.px4 import Px4FlightConfig, px4_sim_config, run_px4_flight
-    from harness.autopilots.px4.discover import Px4NotFound, Px4VersionError, find_px4
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from harness.flight.report import est_to_truth_offset  # noqa: E402
-from harness.world.frames import ned_to_enu  # noqa: E402
+from harness.flight.record import est_to_truth_offset
 from harness.outputs.plots import draw_scene_top, save_figure  # noqa: E402
+from harness.world.frames import ned_to_enu  # noqa: E402
 
 
 def _shade_phases(ax, phases, names=("pass",), color="tab:green") -> None:

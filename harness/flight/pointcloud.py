@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from harness.dataset.masks import MaskPreset, lidar_truth, visible_lidar
-from harness.flight.report import FlightRecord, truth_pose_at
+from harness.flight.record import FlightRecord, truth_pose_at
 from harness.world.frames import Mount, R_WB_from_R_NB, ned_to_enu, radar_pose_W
 from uavsar.pointcloud.metrics import chamfer_distance_m, modified_hausdorff_m
 

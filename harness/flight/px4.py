@@ -461,13 +461,7 @@ async def arm_offboard(drone, ctx, *, vehicle_s: float = 120.0):
     turned the vehicle 88 deg during the climb, and it flew its passes along the wrong axis into
     the lab's wall (a proof flight of 2026-12-12).
     """
-    from missions.common import (
-        MissionError,
-        OffboardFlight,
-        heading_deg,
-        ned_position,
-        wait_healthy,
-    )
+    from missions.common import MissionError, OffboardFlight, heading_deg, ned_position, wait_healthy
 
     await wait_healthy(drone, ctx, vehicle_s)
     n, e, d = await ned_position(drone)

@@ -28,22 +28,11 @@ from typing import Iterator
 
 import numpy as np
 
-from harness.logs.captures import (
-    CaptureError,
-    radar_from_args,
-    read_adc_frames,
-    read_point_clouds,
-)
+from harness.logs.captures import CaptureError, radar_from_args, read_adc_frames, read_point_clouds
 from harness.outputs.jsonio import jsonable as _jsonable
 from radar_emulator.dca1000 import DcaLayout
 from uavsar.altimeter import AltimeterParams, AltitudeEstimate, AltitudeTracker
-from uavsar.ego_velocity import (
-    BEST_SOLVER,
-    EgoSolver,
-    EgoVelocityParams,
-    VelocityEstimate,
-    estimate_ego_velocity,
-)
+from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, VelocityEstimate, estimate_ego_velocity
 from uavsar.radar_config import RadarConfig
 
 __all__ = ["estimate_altitude_file", "estimate_velocity_file"]

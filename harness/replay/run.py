@@ -51,12 +51,7 @@ from harness.replay.inputs import (
     load_inputs,
 )
 from harness.replay.px4 import Px4ReplayConfig, replay_px4
-from uavsar.ego_velocity import (
-    BEST_SOLVER,
-    EgoSolver,
-    EgoVelocityParams,
-    estimate_ego_velocity,
-)
+from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, estimate_ego_velocity
 from uavsar.measurements import RangeMeasurement
 
 log = logging.getLogger(__name__)

@@ -14,20 +14,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from radar_emulator.adc import (
-    ConstantVelocityPose,
-    Impairments,
-    PointScatterers,
-    synthesize_adc,
-)
+from radar_emulator.adc import ConstantVelocityPose, Impairments, PointScatterers, synthesize_adc
 from uavsar.radar_config import iwr1843
-from uavsar.sar.beamformers import (
-    AngleGrid,
-    Backprojection,
-    CartesianGrid,
-    DelayAndSum,
-    physical_array_image,
-)
+from uavsar.sar.beamformers import AngleGrid, Backprojection, CartesianGrid, DelayAndSum, physical_array_image
 from uavsar.sar.gate import GatePreset, accept_window
 from uavsar.sar.geometry import build_aperture
 from uavsar.sar.imaging import LevelsPreset, normalised_image

@@ -42,14 +42,7 @@ from pathlib import Path
 from harness.flight.fly import Backend
 from harness.outputs.files import atomic_write_text
 from harness.outputs.jsonio import jsonable
-from harness.sweeps.spec import (
-    Outcome,
-    RunSpec,
-    SweepError,
-    SweepSpec,
-    fly_overrides,
-    load_sweep,
-)
+from harness.sweeps.spec import Outcome, RunSpec, SweepError, SweepSpec, fly_overrides, load_sweep
 from harness.sweeps.table import run_is_done, write_results
 from harness.world.sim import AidingMode
 

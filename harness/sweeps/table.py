@@ -1,7 +1,7 @@
 """A sweep's results: one row per run (``results.csv``, ``results.json``) and its summary.
 
 Determinism: embedded flights run in lockstep (the vehicle clock moves only while the MAVSDK
-mission waits, ``harness.flight.fly._Lockstep``), so a run flies the same flight on any executor and
+mission waits, ``harness.flight.lockstep.Lockstep``), so a run flies the same flight on any executor and
 every figure repeats exactly but ``wall_time_s``, ``realtime_factor`` and ``run_wall_s``
 (``WALL_CLOCK_FIGURES``); :func:`compare_rows`. PX4 flights run on the wall clock and do not.
 """
@@ -30,7 +30,7 @@ WALL_CLOCK_FIGURES: tuple[str, ...] = ("wall_time_s", "realtime_factor", "run_wa
 def compare_rows(a: dict, b: dict) -> list[str]:
     """Differences between two result rows of the same run id, e.g. the local and the Ray table.
 
-    Embedded flights run in lockstep (``harness.flight.fly._Lockstep``): a seed flies the same flight
+    Embedded flights run in lockstep (``harness.flight.lockstep.Lockstep``): a seed flies the same flight
     every time, so every column must be equal (NaN equals NaN) but the wall-clock figures
     (``WALL_CLOCK_FIGURES``). PX4 flights are not repeatable this way (PX4 and its MAVSDK mission
     run on the wall clock); compare those by their spread, not with this.

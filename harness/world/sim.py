@@ -37,14 +37,7 @@ from harness.world.frames import (
     yaw_N_from_yaw_W,
 )
 from harness.world.pose_history import PoseHistory
-from harness.world.sensors import (
-    BaroModel,
-    BaroParams,
-    ImuModel,
-    ImuParams,
-    MagModel,
-    MagParams,
-)
+from harness.world.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
 from harness.world.vehicle import Vehicle, VehicleParams, VehicleState
 from radar_emulator.adc import AdcFrame, Impairments
 from uavsar.measurements import FlowMeasurement, RangeMeasurement

@@ -72,7 +72,7 @@ from enum import Enum
 import numpy as np
 import scipy.optimize
 
-from uavsar.sar.beamformers import RangeWindow, cexp, sub_steering_MKJ, range_compress
+from uavsar.sar.beamformers import RangeWindow, cexp, range_compress, sub_steering_MKJ
 from uavsar.sar.geometry import SyntheticAperture, build_aperture, wavenumber_two_way_rad_m
 
 log = logging.getLogger(__name__)

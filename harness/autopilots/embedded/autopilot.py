@@ -25,9 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from harness.autopilots.embedded.commander import (Commander, CommanderParams, CommandResult, FlightMode,
-                                        LandedState)
-from harness.autopilots.embedded.control import ControlParams, Controller, Setpoint
+from harness.autopilots.embedded.commander import Commander, CommanderParams, CommandResult, FlightMode, LandedState
+from harness.autopilots.embedded.control import Controller, ControlParams, Setpoint
 from harness.autopilots.embedded.ekf import Ekf, EkfParams, EkfState, FusionResult
 from harness.world.vehicle import G0_M_S2, GeoOrigin, VehicleParams
 from uavsar.measurements import FlowMeasurement, RangeMeasurement

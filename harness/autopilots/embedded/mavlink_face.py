@@ -66,13 +66,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from harness.autopilots.embedded.autopilot import EmbeddedAutopilot
-from harness.autopilots.embedded.commander import (
-    CommandResult,
-    FlightMode,
-    LandedState,
-    MissionCommand,
-    MissionItem,
-)
+from harness.autopilots.embedded.commander import CommandResult, FlightMode, LandedState, MissionCommand, MissionItem
 from harness.autopilots.embedded.control import Setpoint
 from harness.autopilots.embedded.ekf import euler_from_R, quat_to_R
 from harness.world.frames import quat_xyzw_to_wxyz

@@ -3,7 +3,7 @@
 # 5 speeds x 3 seeds = 15 short flights (2 passes of 1.5 m each), about 25 s each with truth-aided
 # radar, so the sweep takes a few minutes on 2 cores. With `aiding: emulated` (the full radar
 # emulator in the loop) a flight takes 2.5-3 min on this machine: ~25 min for the sweep.
-# The gate (uavsar.sar.gate.PAPER) accepts 0.30 <= |v_y| <= 0.70 m/s: expect high acceptance
+# The gate (uavsar.sar.gate.GatePreset.PAPER) accepts 0.30 <= |v_y| <= 0.70 m/s: expect high acceptance
 # inside that window and none outside it.
 name: acceptance_vs_speed
 mission: lateral_pass

@@ -19,9 +19,15 @@ def realdata_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def realdata() -> Path:
+    """The real TI recordings; a skip saying where they were looked for when they are absent (a
+    user's clone has none), a failure instead when ``UAVSAR_REQUIRE_REALDATA=1`` (CI sets it)."""
     path = realdata_dir()
     if not path.is_dir():
-        pytest.fail(f"real recordings not found at {path}: set UAVSAR_REALDATA or lay shared/ beside the checkout")
+        msg = (f"real recordings not found at {path}: set UAVSAR_REALDATA to their folder or lay shared/realdata "
+               "beside the checkout")
+        if os.environ.get("UAVSAR_REQUIRE_REALDATA") == "1":
+            pytest.fail(msg + " (UAVSAR_REQUIRE_REALDATA=1 asks for them)")
+        pytest.skip(msg)
     return path
 
 

@@ -204,9 +204,11 @@ async def first(agen, timeout_s: float, what: str):
 
 
 async def wait_until(pred: Callable[[], Awaitable[bool]], ctx: MissionContext, vehicle_s: float, what: str, poll_s: float = 0.1) -> None:
-    """Poll ``pred`` until true, for at most ``vehicle_s`` of vehicle time (and a wall-clock bound)."""
+    """Poll ``pred`` until true, for at most ``vehicle_s`` of vehicle time (and a wall-clock bound,
+    except in lockstep: there the vehicle clock alone decides, and the harness ends a run whose
+    clock stands still)."""
     t_end = ctx.now() + vehicle_s
-    wall_end = time.monotonic() + ctx.wall_timeout(vehicle_s)
+    wall_end = math.inf if ctx.lockstep else time.monotonic() + ctx.wall_timeout(vehicle_s)
     while True:
         if await pred():
             return

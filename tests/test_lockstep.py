@@ -88,7 +88,7 @@ def test_physics_stands_still_until_granted_and_stops_exactly_there():
 def test_advance_waits_for_the_setpoint_then_runs_whole_steps():
     sim, ap = FakeSim(), FakeAutopilot()
     th = PhysicsThread(sim, ap, FlightRecord(), max_rtf=1000.0, lockstep=True)
-    ls = Lockstep(sim, th, ap, timeout_s=1.0)
+    ls = Lockstep(sim, th, ap, stall_s=1.0)
     ctx = MissionContext(clock=lambda: sim.t_s, advance=ls.advance)
     ls.ctx = ctx
     th.start()

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.flight.checks import evaluate_checks
-from harness.flight.lockstep import Lockstep, PhysicsThread
+from harness.flight.lockstep import LOCKSTEP_STALL_S, Lockstep, PhysicsThread
 from harness.flight.record import FlightRecord
 from harness.flight.report import odometry, sar_windows, stability
 from harness.world.sim import AidingMode, Fault, SimConfig, Simulation
@@ -197,7 +197,11 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
 
     ekf = EkfParams(**{"range_pos_B_m": tuple(float(x) for x in sim.config.down_mount.p_BR_B),
                        "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
-    ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params)
+    # in lockstep the autopilot's dual-clock timeouts (offboard loss, auto-disarm) run on the vehicle
+    # clock alone: a loaded host must not change what the vehicle does
+    wall_clock = (lambda: sim.t_s) if cfg.lockstep else time.monotonic
+    ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params,
+                           wall_clock=wall_clock)
     port = 14540 + cfg.instance
     attach_mavlink(ap, f"udpout:127.0.0.1:{port}")
     rec = FlightRecord()
@@ -214,13 +218,20 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
     try:
         phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}",
                                                              lockstep))
-        # let the record see the state the mission left (touched down, disarmed): 0.5 s more of vehicle time
+        # let the record see the state the mission left (touched down, disarmed): 0.5 s more of
+        # vehicle time, however long the host takes for it (only a physics that stands still for
+        # LOCKSTEP_STALL_S of wall time cuts it short, and says so)
         t_end = sim.t_s + 0.5
         if lockstep is not None:
             physics.grant(physics.steps + int(round(0.5 * sim.config.physics_rate_hz)))
-        wall_end = time.monotonic() + 10.0
-        while sim.t_s < t_end - 1e-9 and time.monotonic() < wall_end and physics.is_alive():
+        last, stall_end = physics.steps, time.monotonic() + LOCKSTEP_STALL_S
+        while sim.t_s < t_end - 1e-9 and physics.is_alive() and physics.error is None:
             time.sleep(0.01)
+            if physics.steps != last:
+                last, stall_end = physics.steps, time.monotonic() + LOCKSTEP_STALL_S
+            elif time.monotonic() > stall_end:
+                status = f"{status}; the physics stood still for {LOCKSTEP_STALL_S:.0f} s after the mission"
+                break
     finally:
         physics.stop()
         physics.join(timeout=10.0)

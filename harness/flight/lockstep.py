@@ -99,6 +99,20 @@ class PhysicsThread(threading.Thread):
             log.exception("physics thread failed")
 
 
+LOCKSTEP_STALL_S = 120.0
+"""Wall seconds without progress after which the lockstep ends a run as an error naming what stalled.
+
+Progress is the physics stepping, a setpoint arriving, a telemetry marker coming back: a long
+grant on a slow host is not a stall, only standing still is. A 4 ms physics step with both radars
+takes about 60 ms of wall time on one core, so 120 s is over 1000 times the slowest step seen, and
+holds at 4x oversubscription of the cores (docs/reliability.md)."""
+
+MARKER_RETRY_S = 1.0
+"""Wall seconds after which a telemetry burst whose marker MAVSDK has not delivered is asked for
+again. On a loaded host the kernel may drop UDP datagrams between the MAVLink face and MAVSDK; a
+repeat describes the same state (the physics stands still), so it changes nothing but the wait."""
+
+
 class Lockstep:
     """The mission's side of lockstep: ``MissionContext.advance``.
 
@@ -106,16 +120,20 @@ class Lockstep:
     (``ctx.expected_setpoint``; the physics must not move on before a command has landed), (2)
     grant the physics thread the steps of ``s`` (rounded up to whole 4 ms steps, at least one)
     and wait for it to stand still there, (3) ask the MAVLink face for a burst of every stream
-    from that state followed by a numbered marker, and wait until MAVSDK delivers the marker:
-    MAVSDK hands on messages in the order they came, so whatever telemetry the mission reads
-    next describes the state it stopped at, however slow the machine. Each step is bounded in
-    wall time; a stalled simulation or link is an error, not a hang.
+    from that state followed by a numbered marker, and wait until MAVSDK delivers the marker
+    (asking again every ``MARKER_RETRY_S`` of wall time: a datagram may be lost): MAVSDK hands
+    on messages in the order they came, so whatever telemetry the mission reads next describes
+    the state it stopped at, however slow the machine. No wall-clock time decides anything here:
+    a wait ends as an error only when nothing has moved for ``stall_s`` of wall time.
     """
 
-    def __init__(self, sim: Simulation, physics: PhysicsThread, ap, timeout_s: float = 30.0) -> None:
-        self.sim, self.physics, self.ap, self.timeout_s = sim, physics, ap, timeout_s
+    def __init__(self, sim: Simulation, physics: PhysicsThread, ap, stall_s: float = LOCKSTEP_STALL_S) -> None:
+        if not (math.isfinite(stall_s) and stall_s > 0):
+            raise ValueError(f"stall_s must be a finite number > 0, got {stall_s!r}")
+        self.sim, self.physics, self.ap, self.stall_s = sim, physics, ap, float(stall_s)
         self.ctx = None
         self.marker_seen = 0
+        self.marker_retries = 0
         self._matched = None
         self._dt = 1.0 / sim.config.physics_rate_hz
 
@@ -132,17 +150,31 @@ class Lockstep:
             except ValueError:
                 continue
             if str(fields.get("name", "")).rstrip("\x00") == name:
-                self.marker_seen = int(fields.get("value", 0))
+                self.marker_seen = max(self.marker_seen, int(fields.get("value", 0)))
 
-    async def _until(self, done, what: str) -> None:
-        wall_end = time.monotonic() + self.timeout_s
+    async def _until(self, done, what: str, progress=None, every=None) -> None:
+        """Wait until ``done()``; error when neither ``done`` nor ``progress()`` changed for ``stall_s``
+        of wall time. ``every``: ``(seconds, action)`` run each time that much wall time passed."""
+        now = time.monotonic()
+        stall_end = now + self.stall_s
+        last = progress() if progress is not None else None
+        next_action = now + every[0] if every is not None else math.inf
         while not done():
             if self.physics.error is not None:
                 raise RuntimeError(f"simulation failed: {self.physics.error!r}")
-            if time.monotonic() > wall_end:
+            now = time.monotonic()
+            if progress is not None:
+                p = progress()
+                if p != last:
+                    last, stall_end = p, now + self.stall_s
+            if now > stall_end:
                 from missions.common import MissionError
 
-                raise MissionError(f"lockstep: {what} within {self.timeout_s:.0f} s wall (t={self.sim.t_s:.3f} s)")
+                raise MissionError(f"lockstep: {what}: nothing moved for {self.stall_s:.0f} s of wall time "
+                                   f"(t={self.sim.t_s:.3f} s)")
+            if now >= next_action:
+                every[1]()
+                next_action = now + every[0]
             await asyncio.sleep(0.0005)
 
     def _holds_expected(self) -> bool:
@@ -171,11 +203,18 @@ class Lockstep:
         self.ap.latch_offboard_setpoint(self._matched)
         steps = self.physics.steps + max(1, math.ceil(vehicle_s / self._dt - 1e-6))
         self.physics.grant(steps)
-        await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time")
+        await self._until(lambda: self.physics.steps >= steps, "the simulation did not reach the granted time",
+                          progress=lambda: self.physics.steps)
         face = self.ap.face
         if face is not None:
-            n = face.request_burst()
-            await self._until(lambda: self.marker_seen == n, "MAVSDK did not deliver the telemetry marker")
+            first = face.request_burst()
+
+            def again() -> None:
+                self.marker_retries += 1
+                face.request_burst()
+
+            await self._until(lambda: self.marker_seen >= first, "MAVSDK did not deliver the telemetry marker",
+                              every=(MARKER_RETRY_S, again))
         # the setpoint in force, sampled at every clock step (holds and polls send nothing new;
         # the tracking figures interpolate the record)
         exp = self.ctx.expected_setpoint if self.ctx is not None else None

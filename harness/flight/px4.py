@@ -397,6 +397,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
         for t in done:
             t.result()  # raises the mission's or the loop's error
         raise_if_dead(loop_thread)
+        await _record_after_mission(loop_thread, AFTER_MISSION_S, config.stall_timeout_s)
     except BaseException as e:  # noqa: BLE001 - re-raised below with the recording
         cause = e
         error = f"{type(e).__name__}: {e}"
@@ -430,6 +431,26 @@ async def _watch(loop_thread: _Lockstep) -> None:
     while True:
         raise_if_dead(loop_thread)
         await asyncio.sleep(0.1)
+
+
+AFTER_MISSION_S = 0.5
+"""Vehicle seconds the lockstep and the ODOMETRY recorder go on after the mission returns, so that
+the record holds the state the mission left (its last wait saw PX4 disarm on the MAVLink link;
+the HIL link's armed flag and ekf2's ODOMETRY after it come on their own)."""
+
+
+async def _record_after_mission(loop_thread: _Lockstep, vehicle_s: float, stall_s: float) -> None:
+    """Wait until the lockstep has run ``vehicle_s`` more of vehicle time; a loop that stands still
+    for ``stall_s`` of wall time is an error."""
+    t_end = loop_thread.t_s + vehicle_s
+    last, stall_end = loop_thread.t_s, time.monotonic() + stall_s
+    while loop_thread.t_s < t_end:
+        raise_if_dead(loop_thread)
+        if loop_thread.t_s != last:
+            last, stall_end = loop_thread.t_s, time.monotonic() + stall_s
+        elif time.monotonic() > stall_end:
+            raise FlightError(f"lockstep stood still for {stall_s:.0f} s after the mission (t={loop_thread.t_s:.3f} s)")
+        await asyncio.sleep(0.01)
 
 
 async def _rtf_updater(ctx, loop_thread: _Lockstep) -> None:

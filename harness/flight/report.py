@@ -179,3 +179,32 @@ def sar_windows(rec: FlightRecord, front_mount, radar, gate=None, n_frames: int 
         out["settled_acceptance_rate"] = out["settled_accepted"] / out["settled_windows"]
     out["rejections"] = dict(reasons)
     return out
+
+
+WALL_CLOCK_KEYS: frozenset[str] = frozenset({"wall_time_s", "realtime_factor"})
+"""Report keys that measure the host, not the flight: never compared between runs."""
+
+
+def report_differences(a, b, ignore: frozenset[str] = WALL_CLOCK_KEYS, path: str = "") -> list[str]:
+    """Where two reports (or any JSON-like values) differ, as ``dotted.path: a != b`` lines.
+
+    Keys in ``ignore`` are skipped at any depth; NaN equals NaN; everything else must be equal to
+    the bit. A seed flown twice in lockstep gives no line (``docs/reliability.md``)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b), key=str):
+            if k in ignore:
+                continue
+            sub = f"{path}.{k}" if path else str(k)
+            if k not in a or k not in b:
+                out.append(f"{sub}: only in {'the first' if k in a else 'the second'}")
+            else:
+                out += report_differences(a[k], b[k], ignore, sub)
+        return out
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{path}: {len(a)} items != {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in report_differences(x, y, ignore, f"{path}[{i}]")]
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return []
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]

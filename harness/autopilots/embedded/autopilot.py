@@ -98,7 +98,8 @@ class EmbeddedAutopilot:
     rng : numpy.random.Generator or None
         Unused by the deterministic autopilot itself; kept for the backend interface.
     wall_clock : callable
-        Wall-clock seconds for the dual-clock timeouts (``time.monotonic``).
+        Wall-clock seconds for the dual-clock timeouts (``time.monotonic``). In lockstep the harness
+        passes the vehicle clock: nothing about a flight may depend on the host's speed.
     """
 
     def __init__(self, params: AutopilotParams | None = None, vehicle_params: VehicleParams | None = None,

@@ -579,7 +579,11 @@ class Commander:
             if est.healthy and self._failsafe:
                 self._failsafe = False
                 self._log("estimator healthy again")
-        # offboard loss
+        # offboard loss. A latched setpoint (lockstep: the harness holds the mission's last one until
+        # the mission moves the clock again) is a live stream by definition: only the mission can
+        # stop it, never the pace of MAVSDK's own 20 Hz repeats against the vehicle clock
+        if self._offboard_latched is not None:
+            self._offboard_seen.mark(self.t_s, wall)
         if self.mode is FlightMode.OFFBOARD and self._offboard_seen.older_than(c.offboard_timeout_s, self.t_s, wall):
             self._log("offboard setpoints lost -> HOLD")
             self._start_hold()

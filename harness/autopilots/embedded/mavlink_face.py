@@ -236,6 +236,7 @@ class MavlinkFace:
         self._burst_lock = threading.Lock()
         self._burst_requested = 0
         self._burst_sent = 0
+        self._last_command: tuple | None = None  # ((sender, command, params), result) of the last COMMAND_LONG done
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -419,7 +420,16 @@ class MavlinkFace:
 
     def _on_command_long(self, m) -> None:
         p = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
-        self._ack(m, self._command(m.command, p, None))
+        key = (m.get_srcSystem(), m.get_srcComponent(), int(m.command), struct.pack("<7f", *p))  # NaN-safe
+        if int(m.confirmation) > 0 and self._last_command is not None and self._last_command[0] == key:
+            # a retransmission (MAVLink's ``confirmation`` counts them): its first copy was done,
+            # only its acknowledgement was late or lost. Acknowledge it again; doing it again would
+            # let the link's timing (a sender's wall-clock retry) change what the vehicle does
+            self._ack(m, self._last_command[1])
+            return
+        result = self._command(m.command, p, None)
+        self._last_command = (key, result)
+        self._ack(m, result)
 
     def _on_command_int(self, m) -> None:
         p = [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z]

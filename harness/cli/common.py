@@ -1,4 +1,5 @@
-"""What every command shares: the exit codes, usage errors, JSON output, ``KEY=VALUE`` options."""
+"""What every command shares: the exit codes, usage errors, JSON output, ``KEY=VALUE`` options,
+``--force``."""
 
 from __future__ import annotations
 
@@ -8,16 +9,19 @@ import typer
 
 from harness.outputs.jsonio import jsonable as _jsonable
 
-EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
 
-class UsageError(Exception):
-    """A setup or usage problem: printed without a traceback, exit status 2."""
+class UsageError(ValueError):
+    """A setup or usage problem: printed on one line without a traceback, exit status 2."""
 
 
 def fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(EXIT_USAGE)
+    """Refuse the command line: ``error: msg`` on stderr, exit status 2 (via ``main.run``)."""
+    raise UsageError(msg)
+
+
+FORCE = typer.Option(False, "--force", help="Replace the earlier results in --out.")
 
 
 def emit_json(obj: dict) -> None:
@@ -46,9 +50,10 @@ def emit_bench(obj: dict, json_out: bool) -> None:
 
 
 def parse_params(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings to a dict, each value parsed as JSON when it is JSON, else kept as text."""
     out = {}
     for it in items:
-        if "=" not in it:
+        if "=" not in it or not it.split("=", 1)[0]:
             fail(f"--param expects KEY=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         try:

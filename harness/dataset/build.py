@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.dataset.manifest import MANIFEST, load_manifest
+from harness.dataset.manifest import MANIFEST, load_manifest, load_shard, shard_is_whole, shard_path
 from harness.dataset.masks import (
     FOV_HALF_DEG,
     SLICE_Z_M,
@@ -42,6 +42,7 @@ from harness.dataset.masks import (
     mask_preset,
 )
 from harness.dataset.scenes import SceneKind, random_scene
+from harness.outputs.files import atomic_savez, atomic_write_text, prepare_out_dir
 from harness.world.frames import MOUNT_FORWARD, R_WB_level
 from harness.world.pose_history import mounted_pose
 from radar_emulator.adc import Impairments
@@ -137,24 +138,29 @@ def build_dataset(
     val_fraction: float = 0.1,
     test_fraction: float = 0.2,
     progress: bool = True,
+    force: bool = False,
 ) -> dict:
     """Build the dataset into ``out``; returns the manifest (also written to ``out/manifest.json``).
 
     Parameters
     ----------
-    out : directory (created); existing shards of the same manifest are kept (resume).
+    out : directory (created); whole shards of the same dataset (seed, preset, scene count, scans
+        per scene) are kept (resume); a shard that does not load is made again. A folder holding
+        another dataset is refused (`DatasetError`) unless ``force``, which makes every shard anew.
     n_scenes : randomised scenes, alternately ``LAB`` and ``ARENA``.
     scans_per_scene : consecutive 5-frame windows along each scene's pass.
     seed : master seed; scene ``i`` has seed `scene_seed_of` (seed, i).
     preset : mask rule (`MaskPreset` or its name, ``"paper"`` / ``"reference_code"`` / ``"lidar_surface"``).
     val_fraction, test_fraction : scene fractions of the validation and test splits.
     progress : show a rich progress bar.
+    force : build over another dataset in ``out``.
     """
     preset = mask_preset(preset)
     if n_scenes < 3 or scans_per_scene < 1:
         raise DatasetError(f"need n_scenes >= 3 and scans_per_scene >= 1, got {n_scenes}, {scans_per_scene}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out, (), force)
+    identity = {"seed": seed, "n_scenes": n_scenes, "scans_per_scene": scans_per_scene, "preset": preset.name.lower()}
+    reuse = _may_resume(out, identity, force)
     split = _splits(n_scenes, seed, val_fraction, test_fraction)
     rule = preset.value
     manifest: dict = {
@@ -182,10 +188,10 @@ def build_dataset(
             manifest["scenes"].append({"index": i, "scene_seed": s_seed, "kind": kind.value, "split": split[i], "shard": shard})
             scene, pass_, scat = scene_parts(s_seed, kind)
             poses = []
-            if not (out / shard).exists():
+            if not (reuse and shard_is_whole(out / shard, scans_per_scene)):
                 scans = [emulate_scan(scene, pass_, scat, s_seed, k, rule, radar, bp) for k in _advance(bar, task, scans_per_scene)]
                 lid = [s.lidar_P2 for s in scans]
-                np.savez_compressed(
+                atomic_savez(
                     out / shard,
                     input_NXY=np.stack([s.input_XY for s in scans]),
                     mask_NXY=np.stack([s.mask_XY for s in scans]),
@@ -195,8 +201,7 @@ def build_dataset(
                 )
             else:
                 bar.advance(task, scans_per_scene)
-            with np.load(out / shard) as z:
-                poses = z["p_WR_N3"]
+            poses = load_shard(out / shard)["p_WR_N3"]
             for k in range(scans_per_scene):
                 manifest["samples"].append({
                     "shard": shard, "index": k, "scene_index": i, "scene_seed": s_seed, "kind": kind.value,
@@ -204,8 +209,27 @@ def build_dataset(
                     "p_WR_W": [float(v) for v in poses[k]], "yaw_rad": pass_["yaw_rad"],
                     "v_W_m_s": [0.0, pass_["v_y_m_s"], 0.0],
                 })
-            (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
+            atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
     return manifest
+
+
+def _may_resume(out: Path, identity: dict, force: bool) -> bool:
+    """Whether the shards in ``out`` may be kept: its manifest is of the same dataset. Another
+    dataset there (or shards without a manifest) is refused unless ``force`` (then: False)."""
+    if (out / MANIFEST).exists():
+        old = load_manifest(out)
+        differ = {k: (old.get(k), v) for k, v in identity.items() if old.get(k) != v}
+        if not differ:
+            return True
+        if not force:
+            what = ", ".join(f"{k} {a!r} (asked: {b!r})" for k, (a, b) in differ.items())
+            raise DatasetError(f"{out / MANIFEST} is another dataset: {what}; building into it would mix them. "
+                               "Pass --force to replace it, or choose another --out")
+        return False
+    if any(out.glob("scene_*.npz")) and not force:
+        raise DatasetError(f"{out} holds shards without a {MANIFEST} (of an unknown dataset); "
+                           "pass --force to replace them, or choose another --out")
+    return not force
 
 
 def _advance(bar, task, n: int):
@@ -214,33 +238,33 @@ def _advance(bar, task, n: int):
         bar.advance(task)
 
 
-def relabel_dataset(src: Path | str, out: Path | str, preset: MaskPreset | str, *, progress: bool = True) -> dict:
+def relabel_dataset(src: Path | str, out: Path | str, preset: MaskPreset | str, *, progress: bool = True,
+                    force: bool = False) -> dict:
     """A copy of dataset ``src`` in ``out`` with every mask remade by ``preset``'s rule from the
     stored radar inputs and lidar slices (nothing is emulated again: seconds, not the build's
     minutes). Inputs, lidar, poses, scenes and splits are the source's; the manifest names the new
-    preset and its source. Returns the new manifest."""
+    preset and its source. Every shard is read from and written to its own folder (a manifest's
+    shard name never leads out of it); a dataset already in ``out`` is refused unless ``force``.
+    Returns the new manifest."""
     preset = mask_preset(preset)
     src, out = Path(src), Path(out)
     if src.resolve() == out.resolve():
         raise DatasetError(f"relabel writes a new dataset: --out must differ from the source {src}")
     man = load_manifest(src)
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out_dir(out, (MANIFEST,), force, what="dataset")
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     with Progress(TextColumn("[bold]relabel[/]"), BarColumn(), MofNCompleteColumn(), disable=not progress) as bar:
         for sc in bar.track(man["scenes"], description="scenes"):
+            arrays = load_shard(shard_path(src, sc["shard"]))
             try:
-                with np.load(src / sc["shard"]) as z:
-                    arrays = {k: z[k] for k in z.files}
                 x, o = arrays["input_NXY"], arrays["lidar_offsets_N1"]
-            except (OSError, ValueError, KeyError) as exc:
-                raise DatasetError(f"unreadable shard {src / sc['shard']}: {exc}") from exc
+            except KeyError as exc:
+                raise DatasetError(f"unreadable shard {src / sc['shard']}: no array {exc}") from None
             arrays["mask_NXY"] = np.stack([make_mask(x[k], arrays["lidar_P2"][o[k]:o[k + 1]], preset.value) for k in range(len(x))])
-            tmp = out / (sc["shard"] + ".part.npz")
-            np.savez_compressed(tmp, **arrays)
-            tmp.replace(out / sc["shard"])  # a killed relabel leaves whole shards only
+            atomic_savez(shard_path(out, sc["shard"]), **arrays)  # a killed relabel leaves whole shards only
     man = {**man, "preset": preset.name.lower(), "mask_rule": asdict(preset.value), "relabelled_from": str(src)}
-    (out / MANIFEST).write_text(json.dumps(man, indent=1))
+    atomic_write_text(out / MANIFEST, json.dumps(man, indent=1))
     return man
 
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from harness.dataset.manifest import load_manifest, load_split
 from harness.dataset.masks import DatasetError
+from harness.outputs.files import OutputError, atomic_write_text
 from uavsar.pointcloud.train import TrainConfig, train_model
 
 
@@ -36,12 +37,21 @@ def train(
     num_threads: int = 2,
     resume: bool = False,
     progress: bool = True,
+    force: bool = False,
 ) -> dict:
     """Train on the ``train`` split (validation on ``val``) and write the checkpoint.
+
+    An existing ``out_checkpoint`` is refused (`OutputError`) unless ``force`` or ``resume``.
 
     Returns the training summary (also written as ``<out_checkpoint>.json``): epochs, loss history,
     best epoch, wall time [s], parameters, checkpoint size [bytes], train_scans.
     """
+    out = Path(out_checkpoint)
+    if out.is_dir():
+        raise OutputError(f"--out {out} is a directory; the checkpoint is a file (e.g. {out / 'unet.pt'})")
+    if out.exists() and not (force or resume):
+        raise OutputError(f"{out} exists; pass --force to replace it, --resume to continue its training, "
+                          "or choose another --out")
     man = load_manifest(dataset_dir)
     x_tr, m_tr, _, rows = load_split(dataset_dir, "train")
     if len(rows) == 0:
@@ -52,5 +62,5 @@ def train(
     meta = {"dataset": str(dataset_dir), "dataset_seed": man["seed"], "mask_preset": man["preset"],
             "train_scenes": sorted({rows[i]["scene_index"] for i in idx})}
     summary = train_model(x_tr[idx], m_tr[idx], x_va, m_va, out_checkpoint, cfg, resume=resume, progress=progress, extra_meta=meta)
-    Path(str(out_checkpoint) + ".json").write_text(json.dumps({k: v for k, v in summary.items()}, indent=1))
+    atomic_write_text(Path(str(out_checkpoint) + ".json"), json.dumps({k: v for k, v in summary.items()}, indent=1))
     return summary

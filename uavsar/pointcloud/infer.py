@@ -64,10 +64,43 @@ def threshold_points(x_XY: np.ndarray, threshold: float, grid: ModelGrid = MODEL
 
 def save_checkpoint(path: Path | str, model: UNet3, meta: dict) -> None:
     """Slim checkpoint: config, weights (float32) and ``meta`` (threshold, training summary)."""
+    save_atomic({"format": "uavsar-unet3/1", "config": model.config.to_dict(),
+                 "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta}, path)
+
+
+def save_atomic(obj, path: Path | str) -> None:
+    """``torch.save(obj)`` to a temporary name beside ``path``, fsync, rename: a killed run leaves
+    the old file or the whole new one. ``obj`` holds tensors and plain types only, so that
+    ``torch.load(..., weights_only=True)`` reads it back."""
+    import os
+    import tempfile
+
     path = Path(path)
+    if path.is_dir():
+        raise PointCloudError(f"{path} is a directory; a checkpoint is a file")
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": "uavsar-unet3/1", "config": model.config.to_dict(),
-                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta}, path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_safely(path: Path | str, what: str) -> object:
+    """``torch.load(path, weights_only=True)``: tensors and plain types only; a pickle that would
+    build any other object (and so could run code) is refused with `PointCloudError`."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # UnpicklingError for a refused global, RuntimeError / EOFError for damage
+        why = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else ""
+        raise PointCloudError(f"{what} {path} refused: not plain tensors and values "
+                              f"({type(exc).__name__}: {why})") from None
 
 
 def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tuple[UNet3, dict]:
@@ -76,8 +109,10 @@ def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tup
     hint = f"make one with `{DATASET_COMMAND}` then `{TRAIN_COMMAND}`"
     if not p.exists():
         raise PointCloudError(f"no U-Net checkpoint at {p}; {hint}")
+    if p.is_dir():
+        raise PointCloudError(f"U-Net checkpoint {p} is a directory; {hint}")
+    ck = load_safely(p, "U-Net checkpoint")  # weights_only: a crafted pickle's code never runs
     try:
-        ck = torch.load(p, map_location="cpu", weights_only=True)
         if not isinstance(ck, dict) or ck.get("format") != "uavsar-unet3/1":
             raise ValueError("not a uavsar U-Net checkpoint")
         model = UNet3(UNetConfig(**ck["config"]))

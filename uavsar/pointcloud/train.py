@@ -12,7 +12,9 @@ bilinear for the input, nearest for the mask (``grid_sample``, zeros outside).
 Reproducibility: ``torch.manual_seed(seed)``, a dedicated ``torch.Generator`` for shuffling and
 augmentation, ``torch.use_deterministic_algorithms(True)``, a fixed thread count. Every epoch
 writes a resume state (model, optimiser, generator, history) next to the checkpoint
-(``<out>.state.pt``); with ``resume=True`` training continues from it and ends with the same
+(``<out>.state.pt``: tensors and plain values only, read back with ``weights_only=True``, so a
+crafted state file is refused and its code never runs); with ``resume=True`` training continues
+from it and ends with the same
 weights as an uninterrupted run. The slim checkpoint (weights of the best validation epoch) is
 written to ``out`` at the end.
 """
@@ -29,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 from uavsar.pointcloud.grid import MODEL_GRID, PointCloudError
-from uavsar.pointcloud.infer import save_checkpoint
+from uavsar.pointcloud.infer import load_safely, save_atomic, save_checkpoint
 from uavsar.pointcloud.model import UNet3, UNetConfig, n_parameters
 
 
@@ -150,7 +152,10 @@ def train_model(
     best = (math.inf, -1, None)
     start_epoch = 0
     if resume and state_path.exists():
-        st = torch.load(state_path, map_location="cpu", weights_only=False)
+        st = load_safely(state_path, "resume state")  # weights_only: a crafted state file's code never runs
+        if not isinstance(st, dict) or not {"config", "model", "optimizer", "scheduler", "generator", "history",
+                                            "epoch", "best_loss", "best_epoch", "best_state"} <= set(st):
+            raise PointCloudError(f"resume state {state_path} is not a training state of this program")
         if st.get("config") != asdict(config):
             raise PointCloudError(f"resume state {state_path} was made with another config: {st.get('config')}")
         model.load_state_dict(st["model"])
@@ -184,9 +189,10 @@ def train_model(
             history.append({"epoch": epoch + 1, "train_loss": tot / len(xt), "val_loss": val})
             if val < best[0]:
                 best = (val, epoch + 1, {k: v.clone() for k, v in model.state_dict().items()})
-            torch.save({"config": asdict(config), "model": model.state_dict(), "optimizer": opt.state_dict(),
-                        "scheduler": sched.state_dict(), "generator": gen.get_state(), "history": history,
-                        "epoch": epoch + 1, "best_loss": best[0], "best_epoch": best[1], "best_state": best[2]}, state_path)
+            # tensors and plain types only (read back with weights_only=True), written atomically
+            save_atomic({"config": asdict(config), "model": model.state_dict(), "optimizer": opt.state_dict(),
+                         "scheduler": sched.state_dict(), "generator": gen.get_state(), "history": history,
+                         "epoch": epoch + 1, "best_loss": best[0], "best_epoch": best[1], "best_state": best[2]}, state_path)
             bar.update(task, advance=1, description=f"loss {tot / len(xt):.4f} val {val:.4f}")
     model.load_state_dict(best[2])
     wall_s = time.monotonic() - t_start

@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import zipfile
+from pathlib import Path
 
 import typer
 
@@ -19,6 +22,23 @@ class UsageError(ValueError):
 def fail(msg: str) -> None:
     """Refuse the command line: ``error: msg`` on stderr, exit status 2 (via ``main.run``)."""
     raise UsageError(msg)
+
+
+@contextlib.contextmanager
+def reading_user_file(path: Path):
+    """Inside the block, a reader's damage report on the user's file ``path`` (ValueError,
+    EOFError, OSError, a bad zip) is bad input: `UsageError` naming the file (exit 2). The
+    project's own error classes pass through unchanged (``main.run`` maps them)."""
+    try:
+        yield
+    except (EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
+        if type(exc).__module__.split(".")[0] in ("harness", "uavsar", "radar_emulator"):
+            raise
+        if (isinstance(exc, OSError) and not isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError))
+                and exc.errno is not None):  # disk full, I/O error: not the file's fault
+            raise
+        text = "; ".join(s.strip() for s in str(exc).splitlines() if s.strip()) or type(exc).__name__
+        raise UsageError(f"{path}: cannot read it: {type(exc).__name__}: {text}") from exc
 
 
 FORCE = typer.Option(False, "--force", help="Replace the earlier results in --out.")

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from harness.cli.common import fail
+from harness.cli.common import reading_user_file
 from harness.outputs.jsonio import jsonable as _jsonable
 
 app = typer.Typer(no_args_is_help=True, help='Run the radar estimators on frames you bring.')
@@ -21,14 +21,11 @@ def estimate_altitude_cmd(
     cfg: Optional[Path] = typer.Option(None, help="TI mmWave SDK .cfg with the chirp profile (overrides the preset's)."),
 ) -> None:
     """One JSON line per frame: the altitude (range FFT + ZoomFFT), its quality and its valid flag."""
-    from harness.logs.captures import CaptureError
     from harness.replay.estimate import estimate_altitude_file
 
-    try:
+    with reading_user_file(file):
         for row in estimate_altitude_file(file, radar=radar, cfg=cfg):
             typer.echo(json.dumps(_jsonable(row)))
-    except (CaptureError, FileNotFoundError) as exc:
-        fail(str(exc))
 
 
 @app.command("velocity")
@@ -39,11 +36,8 @@ def estimate_velocity_cmd(
     solver: str = typer.Option("mlesac_wls_2d", help="Ego-velocity solver (see uavsar.ego_velocity.EgoSolver)."),
 ) -> None:
     """One JSON line per frame: the ego-velocity, its uncertainty, quality and valid flag."""
-    from harness.logs.captures import CaptureError
     from harness.replay.estimate import estimate_velocity_file
 
-    try:
+    with reading_user_file(file):
         for row in estimate_velocity_file(file, radar=radar, topic=topic, solver=solver):
             typer.echo(json.dumps(_jsonable(row)))
-    except (CaptureError, FileNotFoundError, ValueError) as exc:
-        fail(str(exc))

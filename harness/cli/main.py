@@ -18,7 +18,6 @@ import logging
 import sys
 import traceback
 
-import click
 import typer
 
 from harness.cli import bench, dataset, estimate, fly, px4, replay, snapshot, sweep, train
@@ -79,8 +78,8 @@ def _user_error_types() -> tuple[type, ...]:
     return (*out, *OS_USER_ERRORS)
 
 
-def one_line(exc: BaseException) -> str:
-    """The exception's message on one line (lines joined with '; ')."""
+def one_line(exc: BaseException | str) -> str:
+    """The exception's message (or the text) on one line (lines joined with '; ')."""
     text = "; ".join(s.strip() for s in str(exc).splitlines() if s.strip())
     if isinstance(exc, OSError) and exc.filename is not None and str(exc.filename) not in text:
         text = f"{exc.filename}: {text}"
@@ -112,12 +111,17 @@ def run(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=argv, prog_name="uavsar", standalone_mode=False)
         return rv if isinstance(rv, int) else 0
-    except click.exceptions.Exit as exc:  # typer.Exit, --help
+    except typer.Exit as exc:  # a command's exit status, --help
         return exc.exit_code
-    except click.ClickException as exc:  # usage errors: click prints them (exit 2)
-        exc.show()
+    except typer.TyperException as exc:  # usage errors (bad option, value out of range): exit 2
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" or ctx is None:
+            exc.show()  # the help text, or click's own lines
+        else:
+            typer.echo(f"error: {ctx.command_path}: {one_line(exc.format_message())} "
+                       f"(see '{ctx.command_path} --help')", err=True)
         return exc.exit_code
-    except click.exceptions.Abort as exc:
+    except typer.Abort as exc:
         cause = exc.__cause__
         if isinstance(cause, EOFError):  # click turns EOFError (a truncated file) into Abort
             typer.echo(f"error: unexpected end of input: {one_line(cause)}", err=True)

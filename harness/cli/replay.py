@@ -14,18 +14,24 @@ def replay(
     log: Path = typer.Argument(..., help="Our .mcap / ROS 2 bag, or a field log (ROS 1 .bag, ROS 2 bag)."),
     ekf: str = typer.Option("embedded", help="embedded or px4."),
     px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL for --ekf px4."),
-    config: Optional[Path] = typer.Option(None, help="YAML map: topic names and radar extrinsics."),
-    out: Path = typer.Option(Path("runs/replay"), help="Output directory (report.html, report.json, PNGs)."),
+    config: Optional[Path] = typer.Option(None, help="YAML map of a field log: topic names and radar extrinsics "
+                                                     "(refused for our own logs, which carry both)."),
+    out: Path = typer.Option(Path("runs/replay"), help="Output directory (report.html, report.json, PNGs; an earlier "
+                                                       "report there needs --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an earlier report in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Replay a log through the estimators and an EKF; write the paper's figures as a report."""
-    from harness.logs.reader import LogError
+    from harness.replay.inputs import EkfBackend
     from harness.replay.run import replay as run_replay
 
-    try:
-        result = run_replay(log, ekf=ekf, px4_path=px4, config=config, out=out)
-    except (LogError, FileNotFoundError, ValueError, NotImplementedError) as exc:
-        fail(str(exc))
+    if ekf not in {e.value for e in EkfBackend}:
+        fail(f"--ekf {ekf!r}: use {' or '.join(e.value for e in EkfBackend)}")
+    if px4 is not None and ekf != EkfBackend.PX4.value:
+        fail(f"--px4 does not apply to --ekf {ekf} (only to --ekf px4)")
+    if config is not None and not config.is_file():
+        fail(f"--config {config}: no such file")
+    result = run_replay(log, ekf=ekf, px4_path=px4, config=config, out=out, force=force)
     if json_out:
         emit_json(result)
     else:

@@ -15,6 +15,7 @@ import os
 
 from harness.autopilots.px4.session import FlightError, default_run_dir
 from harness.flight.px4 import Px4FlightConfig, proof_metrics, proof_mission, px4_sim_config, run_px4_flight
+from harness.outputs.files import atomic_write_text
 from harness.world.sim import AidingMode
 
 
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     except FlightError as e:
         logging.getLogger(__name__).error("%s", e)
         return 1
-    (run_dir / "metrics.json").write_text(json.dumps(proof_metrics(result), indent=1, default=str))
+    atomic_write_text(run_dir / "metrics.json", json.dumps(proof_metrics(result), indent=1, default=str))
     return 0
 
 

@@ -80,6 +80,8 @@ class FlyConfig:
     """Embedded backend: the vehicle clock moves only while the mission waits (``Lockstep``), so
     a seed flies the same flight every time; False: the simulation runs free, paced at
     ``max_rtf``, and the mission streams setpoints in wall time."""
+    force: bool = False
+    """Fly into an ``out`` that holds an earlier flight's results (else `FlightSetupError`)."""
 
 
 def _progress(cfg: FlyConfig):
@@ -162,14 +164,81 @@ def default_backend(px4_path: str | None) -> str:
         return Backend.EMBEDDED.value
 
 
-def fly(cfg: FlyConfig) -> dict:
-    """Fly ``cfg.mission`` on ``cfg.backend``; write ``report.json`` and PNGs into ``cfg.out``."""
+FLIGHT_RESULTS = ("report.json", "flight.mcap")
+"""A flight's results: an ``out`` holding one of them needs ``FlyConfig.force``."""
+
+MAX_INSTANCE = 39
+"""Instance ``i`` takes UDP 14540 + i and TCP 4560 + i; 14540 + 39 < 14580, PX4's next block."""
+
+
+def _udp_port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def check_setup(cfg: FlyConfig):
+    """Everything a flight needs that can be checked before take-off; returns the mission module.
+
+    Raises FlightSetupError for an unknown mission, a mission parameter the mission does not know
+    (not in its ``DEFAULTS``), an unknown or malformed scene, an instance outside
+    0..`MAX_INSTANCE`, a busy MAVLink port (embedded), a non-positive ``max_rtf`` or ``deadline_s``, a named point-cloud checkpoint
+    that does not load (weights only), and an ``out`` that is a file or holds an earlier flight's
+    results without ``force``.
+    """
     import missions
+    from harness.outputs.files import OutputError, prepare_out_dir
+    from radar_emulator.scene import SceneError, load_scene
 
     try:
         mission_mod = missions.load(cfg.mission)
     except ValueError as exc:
         raise FlightSetupError(str(exc)) from None
+    known = set(getattr(mission_mod, "DEFAULTS", {}))
+    unknown = sorted(set(cfg.mission_params) - known)
+    if unknown:
+        raise FlightSetupError(f"mission parameter {unknown[0]!r} is not a parameter of {cfg.mission}; "
+                               f"known: {', '.join(sorted(known)) or 'none'}")
+    if not 0 <= cfg.instance <= MAX_INSTANCE:
+        raise FlightSetupError(f"instance {cfg.instance} out of range 0..{MAX_INSTANCE} (MAVLink port 14540 + instance)")
+    for name in ("max_rtf", "deadline_s"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v > 0):
+            raise FlightSetupError(f"{name} must be > 0, got {v}")
+    try:
+        load_scene(cfg.scene)
+    except SceneError as exc:
+        raise FlightSetupError(f"scene: {exc}") from None
+    if cfg.backend is Backend.EMBEDDED and not _udp_port_free(14540 + cfg.instance):
+        raise FlightSetupError(f"MAVLink port UDP {14540 + cfg.instance} (instance {cfg.instance}) is busy: another "
+                               "flight or ground station holds it; pick another --instance")
+    if cfg.pointcloud_checkpoint not in (None, "none"):  # one the user named must load (the default may be missing)
+        from uavsar.pointcloud.grid import PointCloudError
+        from uavsar.pointcloud.infer import load_checkpoint
+
+        try:
+            load_checkpoint(cfg.pointcloud_checkpoint, fuse=False)
+        except PointCloudError as exc:
+            raise FlightSetupError(f"--pointcloud: {exc}") from None
+    try:
+        prepare_out_dir(cfg.out, FLIGHT_RESULTS, cfg.force, what="flight results")
+    except OutputError as exc:
+        raise FlightSetupError(str(exc)) from None
+    return mission_mod
+
+
+def fly(cfg: FlyConfig) -> dict:
+    """Fly ``cfg.mission`` on ``cfg.backend``; write ``report.json`` and PNGs into ``cfg.out``.
+
+    `check_setup` runs first: a bad mission, parameter, scene, instance or ``out`` is a
+    FlightSetupError before anything starts.
+    """
+    mission_mod = check_setup(cfg)
     if cfg.backend is Backend.PX4:
         return _fly_px4(cfg, mission_mod)
     if not cfg.lockstep:
@@ -362,6 +431,7 @@ def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightReco
     clouds = report.pop("_clouds", [])
     pngs = plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
     report["pngs"] = [str(p.name) for p in pngs]
+    from harness.outputs.files import atomic_write_text
     from harness.outputs.jsonio import jsonable
 
-    (out / "report.json").write_text(json.dumps(jsonable(report), indent=2))
+    atomic_write_text(out / "report.json", json.dumps(jsonable(report), indent=2))

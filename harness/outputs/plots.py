@@ -15,13 +15,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
+from harness.outputs.files import atomic_savefig
+
 
 def save_figure(fig, path: Path | str, dpi: float | None = None) -> Path:
-    """Lay out, write the PNG (``dpi`` None: the figure's own) and close ``fig`` (figures left
-    open pile up over a long run); returns the path."""
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
+    """Lay out, write the PNG atomically (``dpi`` None: the figure's own) and close ``fig``
+    (figures left open pile up over a long run); returns the path."""
+    try:
+        fig.tight_layout()
+        atomic_savefig(fig, path, dpi=dpi)
+    finally:
+        plt.close(fig)
     return Path(path)
 
 

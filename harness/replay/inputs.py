@@ -149,6 +149,9 @@ def load_inputs(path: str | Path, cfg: ReplayConfig = ReplayConfig()) -> ReplayI
             warnings.simplefilter("always", LogWarning)
             reader = FlightLogReader(path)
         if Topic.IMU.value in reader.topics:
+            if cfg.field_map is not None:
+                raise ReplayError(f"--config {cfg.field_map}: a field map does not apply to {path}, our own flight "
+                                  "log (its topics and radar mounts are in the log); drop --config")
             return _load_ours(reader)
         if path.suffix == ".mcap" and not (cfg.field_map or field_map_near(path)):
             reader.require([Topic.IMU, Topic.RADAR_FRONT_POINTS])  # raises MissingTopicError

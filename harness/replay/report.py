@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.outputs.files import atomic_write_text
 from harness.outputs.jsonio import jsonable as _jsonable
 
 __all__ = ["write_report", "REPORT_FIGURES"]
@@ -175,6 +176,10 @@ def _html(result: dict, figs: dict[str, Path]) -> str:
             f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
 
 
+REPORT_FILES = ("report.html", "report.json")
+"""A replay report's files; an ``out`` holding one of them needs ``force``."""
+
+
 def write_report(result: dict, out: str | Path) -> dict[str, Path]:
     """Write ``report.html``, ``report.json`` and the PNGs of a replay result into ``out``.
 
@@ -184,8 +189,8 @@ def write_report(result: dict, out: str | Path) -> dict[str, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     figs = _figures(result, out)
-    (out / "report.html").write_text(_html(result, figs))
+    atomic_write_text(out / "report.html", _html(result, figs))
     doc = _jsonable({k: v for k, v in result.items() if k != "report"})
     doc["figures"] = sorted(figs)
-    (out / "report.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+    atomic_write_text(out / "report.json", json.dumps(doc, indent=1, allow_nan=False))
     return {"html": out / "report.html", "json": out / "report.json", **figs}

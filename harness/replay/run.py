@@ -359,6 +359,7 @@ def replay(
     config: ReplayConfig | str | Path | None = None,
     out: str | Path | None = None,
     px4_config=None,
+    force: bool = False,
 ) -> dict:
     """Replay a log through the estimators and an EKF; write the report when ``out`` is given.
 
@@ -371,6 +372,8 @@ def replay(
     out : report folder (``report.html``, ``report.json``, PNGs), or None for no report.
     px4_config : :class:`harness.replay.px4.Px4ReplayConfig` for ``ekf="px4"`` (instance,
         pre-roll, run folder); None: its defaults (instance 6).
+    force : write the report into an ``out`` that holds an earlier one (else `OutputError`,
+        raised before the replay starts).
 
     Returns
     -------
@@ -392,6 +395,11 @@ def replay(
         ``ekf="px4"``: PX4 died, lockstep stalled, or no ODOMETRY came.
     """
     cfg = config if isinstance(config, ReplayConfig) else ReplayConfig(field_map=config)
+    if out is not None:
+        from harness.outputs.files import prepare_out_dir
+        from harness.replay.report import REPORT_FILES
+
+        prepare_out_dir(out, REPORT_FILES, force, what="replay report")
     if isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}

@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from harness.outputs.files import atomic_savefig, check_out_file
 from radar_emulator.adc import ConstantVelocityPose, Impairments, PointScatterers, synthesize_adc
 from uavsar.radar_config import iwr1843
 from uavsar.sar.beamformers import AngleGrid, Backprojection, CartesianGrid, DelayAndSum, physical_array_image
@@ -79,8 +80,12 @@ def run_image(
     gate: GatePreset = GatePreset.PAPER,
     levels: LevelsPreset = LevelsPreset.PAPER,
     n_frames: int = 5,
+    force: bool = False,
 ) -> dict:
     """Emulate a lateral pass and write the physical vs synthetic-array images side by side (PNG).
+
+    ``out`` must be a file name: a directory is refused, and an existing file unless ``force``
+    (`harness.outputs.files.OutputError`); the PNG is written atomically.
 
     Parameters
     ----------
@@ -100,6 +105,7 @@ def run_image(
     """
     if not (np.isfinite(speed_m_s) and speed_m_s > 0):
         raise ImageCommandError(f"speed_m_s must be > 0, got {speed_m_s}")
+    check_out_file(out, force, what="image")
     radar = iwr1843()
     rng_scene, rng_noise, rng_odo = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
     window_s = n_frames * radar.frame.frame_period_s
@@ -135,8 +141,7 @@ def run_image(
     status = "accepted" if decision.accepted else "REFUSED: " + ", ".join(r.value for r in decision.reasons)
     fig.suptitle(f"scene {scene}, {speed_m_s:.2f} m/s, seed {seed}; gate {gate.name}: {status}", fontsize=11)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    atomic_savefig(fig, out)
     log.info("wrote %s", out)
     return {
         "out": str(out),

@@ -40,9 +40,9 @@ import time
 from pathlib import Path
 
 from harness.flight.fly import Backend
-from harness.outputs.files import atomic_write_text
+from harness.outputs.files import OutputError, atomic_write_text, contained
 from harness.outputs.jsonio import jsonable
-from harness.sweeps.spec import Outcome, RunSpec, SweepError, SweepSpec, fly_overrides, load_sweep
+from harness.sweeps.spec import Outcome, RunSpec, SweepError, SweepFileError, SweepSpec, fly_overrides, load_sweep
 from harness.sweeps.table import run_is_done, write_results
 from harness.world.sim import AidingMode
 
@@ -216,7 +216,9 @@ def _child_main(run_json: str) -> int:
     for k in ("ekf_overrides", "px4_params"):
         if k in kw:
             kw[k] = tuple(tuple(x) for x in kw[k])
-    cfg = FlyConfig(**kw, out=Path(run_json).parent / "flight", instance=int(payload["instance"]), progress=False)
+    # force: a run flown again (--retry-failed, or in flight when the sweep was killed) replaces its own flight/
+    cfg = FlyConfig(**kw, out=Path(run_json).parent / "flight", instance=int(payload["instance"]), progress=False,
+                    force=True)
     try:
         report = fly(cfg)
     except FlightSetupError as exc:
@@ -286,8 +288,12 @@ def _failed_record(payload: dict, exc: BaseException) -> dict:
             "logs": {}, "error": f"supervisor failed: {type(exc).__name__}: {exc}", "stderr_tail": "", "report": None}
 
 
+SWEEPS_ROOT = Path("runs") / "sweeps"
+"""Where a sweep without ``out`` writes: ``runs/sweeps/<name>``."""
+
+
 def run_sweep(path: str | Path, workers: int = 2, ray_address: str | None = None, out: str | Path | None = None,
-              progress: bool = True, retry_failed: bool = False) -> dict:
+              progress: bool = True, retry_failed: bool = False, force: bool = False) -> dict:
     """Run (or resume) the sweep in ``path``; write its table, plots and summary into ``out``.
 
     Parameters
@@ -299,18 +305,27 @@ def run_sweep(path: str | Path, workers: int = 2, ray_address: str | None = None
     out : output directory (default ``runs/sweeps/<sweep name>``).
     progress : show a progress bar on stderr.
     retry_failed : fly again the runs recorded as crashed / timed out / setup failed.
+    force : run into an ``out`` that holds another sweep's results (another name, mission or
+        backend in its ``sweep.yaml``); without it that is a `SweepError`. The same sweep resumes.
 
     Returns
     -------
     dict
-        ``{"out", "results_csv", "results_json", "plots", "summary", "rows", "skipped", "flown"}``.
+        ``{"out", "results_csv", "results_json", "plots", "summary", "rows", "skipped", "flown",
+        "failed"}``; ``failed``: runs that failed a check, crashed, timed out or failed to set up.
     """
     spec = load_sweep(path)
     if workers < 1:
         raise SweepError(f"workers must be >= 1, got {workers}")
-    out_dir = Path(out) if out is not None else Path("runs") / "sweeps" / spec.name
+    try:
+        out_dir = Path(out) if out is not None else contained(SWEEPS_ROOT, spec.name, f"{path}: name")
+    except OutputError as exc:
+        raise SweepError(str(exc)) from None
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SweepError(f"--out {out_dir} is a file; a sweep writes a directory")
+    _check_same_sweep(out_dir, spec, force)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "sweep.yaml").write_text(Path(path).read_text())
+    atomic_write_text(out_dir / "sweep.yaml", Path(path).read_text())
     runs = spec.runs()
     todo = []
     for r in runs:
@@ -339,7 +354,33 @@ def run_sweep(path: str | Path, workers: int = 2, ray_address: str | None = None
     res = write_results(spec, out_dir, runs)
     return {"out": str(out_dir), "results_csv": str(out_dir / "results.csv"), "results_json": str(out_dir / "results.json"),
             "plots": [str(p) for p in res["plots"]], "summary": res["summary"], "rows": res["rows"],
-            "skipped": skipped, "flown": len(todo)}
+            "skipped": skipped, "flown": len(todo), "failed": sum(1 for r in res["rows"] if not r.get("passed"))}
+
+
+def _check_same_sweep(out_dir: Path, spec: SweepSpec, force: bool) -> None:
+    """Refuse ``out_dir`` when it holds another sweep's results (unless ``force``): its
+    ``sweep.yaml`` names another sweep, mission or backend, or it has results without one."""
+    old_file = out_dir / "sweep.yaml"
+    if force or not out_dir.is_dir():
+        return
+    hint = "pass --force to run into it anyway, or choose another --out"
+    if not old_file.exists():
+        if (out_dir / "results.csv").exists() or (out_dir / "runs").exists():
+            raise SweepError(f"{out_dir} holds sweep results without a sweep.yaml; {hint}")
+        return
+    try:
+        old = load_sweep(old_file)
+    except SweepFileError as exc:
+        raise SweepError(f"{out_dir} holds another sweep's results (its sweep.yaml does not load: {exc}); {hint}") from None
+    # the copy is named sweep.yaml: its name is the one it states (a file without ``name:`` is named
+    # after its own stem, which the copy has lost)
+    import yaml
+
+    keys = ("name", "mission", "backend") if "name" in (yaml.safe_load(old_file.read_text()) or {}) else ("mission", "backend")
+    differ = [f"{k} {getattr(old, k)!r} (this sweep: {getattr(spec, k)!r})" for k in keys
+              if getattr(old, k) != getattr(spec, k)]
+    if differ:
+        raise SweepError(f"{out_dir} holds another sweep's results: {', '.join(differ)}; {hint}")
 
 
 def _record_failed(run_dir: Path) -> bool:

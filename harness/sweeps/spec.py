@@ -71,6 +71,8 @@ DEFAULT_FIGURES: tuple[str, ...] = (
 
 SEED_KEY, SCENE_KEY = "seed", "scene"
 RUN_ID_SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
+SWEEP_NAME = re.compile(r"^[A-Za-z0-9._=+-]{1,128}$")
+"""A sweep's ``name``: one plain folder name (it becomes ``runs/sweeps/<name>``)."""
 _PX4_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
 
@@ -336,9 +338,13 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
         except (TypeError, ValueError) as exc:
             raise err(f"bands[{i}]", str(exc)) from None
 
+    name = str(data.get("name", src.stem))
+    if not SWEEP_NAME.match(name) or name in (".", ".."):
+        raise err("name", f"{name!r} must be a plain folder name (letters, digits, '._=+-'; no '/', no '..'): "
+                          "the default output is runs/sweeps/<name>")
     try:
         spec = SweepSpec(
-            name=str(data.get("name", src.stem)), source=src, mission=str(mission), backend=backend, aiding=aiding,
+            name=name, source=src, mission=str(mission), backend=backend, aiding=aiding,
             px4_path=data.get("px4_path"), fixed=tuple(fixed.items()), axes=tuple(axes), run_list=run_list,
             deadline_s=float(data.get("deadline_s", 900.0)), max_rtf=float(data.get("max_rtf", 4.0)),
             flight_log=bool(data.get("flight_log", False)), images=int(data.get("images", 0)),

@@ -12,11 +12,10 @@ import csv
 import json
 import logging
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterable
 
-from harness.outputs.files import atomic_write_text
+from harness.outputs.files import atomic_path, atomic_write_text
 from harness.outputs.jsonio import jsonable
 from harness.sweeps.plots import plot_results
 from harness.sweeps.spec import Outcome, RunSpec, SweepSpec, fmt_value
@@ -134,12 +133,11 @@ def write_results(spec: SweepSpec, out: Path, runs: Iterable[RunSpec]) -> dict:
     checks = sorted({k for r in rows for k in r if k.startswith("check.")})
     figs = sorted({k for r in rows for k in r} - set(head) - set(params) - set(checks))
     columns = head + params + figs + checks
-    with open(out / "results.csv.tmp", "w", newline="") as f:
+    with atomic_path(out / "results.csv", suffix=".csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns, restval="")
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
-    os.replace(out / "results.csv.tmp", out / "results.csv")
     summary = _summary(spec, rows)
     plots = plot_results(spec, rows, out / "plots")
     summary["plots"] = [str(p.relative_to(out)) for p in plots]

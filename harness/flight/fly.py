@@ -214,9 +214,6 @@ def check_setup(cfg: FlyConfig):
         load_scene(cfg.scene)
     except SceneError as exc:
         raise FlightSetupError(f"scene: {exc}") from None
-    if cfg.backend is Backend.EMBEDDED and not _udp_port_free(14540 + cfg.instance):
-        raise FlightSetupError(f"MAVLink port UDP {14540 + cfg.instance} (instance {cfg.instance}) is busy: another "
-                               "flight or ground station holds it; pick another --instance")
     if cfg.pointcloud_checkpoint not in (None, "none"):  # one the user named must load (the default may be missing)
         from uavsar.pointcloud.grid import PointCloudError
         from uavsar.pointcloud.infer import load_checkpoint
@@ -229,6 +226,9 @@ def check_setup(cfg: FlyConfig):
         prepare_out_dir(cfg.out, FLIGHT_RESULTS, cfg.force, what="flight results")
     except OutputError as exc:
         raise FlightSetupError(str(exc)) from None
+    if cfg.backend is Backend.EMBEDDED and not _udp_port_free(14540 + cfg.instance):
+        raise FlightSetupError(f"MAVLink port UDP {14540 + cfg.instance} (instance {cfg.instance}) is busy: another "
+                               "flight or ground station holds it; pick another --instance")
     return mission_mod
 
 

@@ -338,8 +338,8 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
         except (TypeError, ValueError) as exc:
             raise err(f"bands[{i}]", str(exc)) from None
 
-    name = str(data.get("name", src.stem))
-    if not SWEEP_NAME.match(name) or name in (".", ".."):
+    name = str(data.get("name", src.stem))  # a file's stem is one path component already
+    if ("name" in data and not SWEEP_NAME.match(name)) or name in ("", ".", "..") or "/" in name or "\\" in name:
         raise err("name", f"{name!r} must be a plain folder name (letters, digits, '._=+-'; no '/', no '..'): "
                           "the default output is runs/sweeps/<name>")
     try:

@@ -21,14 +21,14 @@ from uavsar.pointcloud.model import UNet3, UNetConfig, fuse_for_inference
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "unet.pt"
 DATASET_COMMAND = "uavsar dataset build --out runs/pc_dataset --scenes 64 --scans-per-scene 8 --seed 0"
 TRAIN_COMMAND = (
-    "uavsar train --dataset runs/pc_dataset --out uavsar/models/unet.pt --epochs 20 --seed 0 --max-train-scans 213"
+    "uavsar train --dataset runs/pc_dataset --out uavsar/models/unet.pt --force --epochs 20 --seed 0 --max-train-scans 213"
 )
 """The command that made the shipped checkpoint (after `DATASET_COMMAND`); see docs/pointcloud.md."""
 LIDAR_SURFACE_CHECKPOINT = DEFAULT_CHECKPOINT.with_name("unet_lidar_surface.pt")
 """A second shipped checkpoint, trained on `MaskPreset.LIDAR_SURFACE` masks (the lit lidar surfaces
 rather than the paper's lit blobs): `PointCloudModel(LIDAR_SURFACE_CHECKPOINT)`. Made by
 ``uavsar dataset relabel runs/pc_dataset --out runs/pc_dataset_surface`` then
-``uavsar train --dataset runs/pc_dataset_surface --out uavsar/models/unet_lidar_surface.pt --epochs 20 --seed 0 --max-train-scans 213``."""
+``uavsar train --dataset runs/pc_dataset_surface --out uavsar/models/unet_lidar_surface.pt --force --epochs 20 --seed 0 --max-train-scans 213``."""
 
 
 def check_input(x_XY: np.ndarray, grid: ModelGrid = MODEL_GRID) -> np.ndarray:
@@ -92,15 +92,23 @@ def save_atomic(obj, path: Path | str) -> None:
         raise
 
 
-def load_safely(path: Path | str, what: str) -> object:
+def load_safely(path: Path | str, what: str, hint: str = "") -> object:
     """``torch.load(path, weights_only=True)``: tensors and plain types only; a pickle that would
-    build any other object (and so could run code) is refused with `PointCloudError`."""
+    build any other object (and so could run code) is refused with `PointCloudError`, as is a
+    damaged file; ``hint`` ends the message (what to do instead)."""
+    import re
+
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # UnpicklingError for a refused global, RuntimeError / EOFError for damage
-        why = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else ""
-        raise PointCloudError(f"{what} {path} refused: not plain tensors and values "
-                              f"({type(exc).__name__}: {why})") from None
+        text = str(exc).strip()
+        m = re.search(r"(?i)unsupported global:? (?:GLOBAL )?([\w.]+)", text)
+        if m:
+            why = f"it would call {m.group(1)}"
+        else:
+            why = text.splitlines()[0][:160] if text else ""
+        raise PointCloudError(f"{what} {path} is corrupt or unsafe, refused: only tensors and plain values are "
+                              f"loaded ({type(exc).__name__}: {why})" + (f"; {hint}" if hint else "")) from None
 
 
 def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tuple[UNet3, dict]:
@@ -111,7 +119,7 @@ def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tup
         raise PointCloudError(f"no U-Net checkpoint at {p}; {hint}")
     if p.is_dir():
         raise PointCloudError(f"U-Net checkpoint {p} is a directory; {hint}")
-    ck = load_safely(p, "U-Net checkpoint")  # weights_only: a crafted pickle's code never runs
+    ck = load_safely(p, "U-Net checkpoint", hint)  # weights_only: a crafted pickle's code never runs
     try:
         if not isinstance(ck, dict) or ck.get("format") != "uavsar-unet3/1":
             raise ValueError("not a uavsar U-Net checkpoint")

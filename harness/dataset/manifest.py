@@ -12,6 +12,7 @@ is refused (`shard_path`), and a shard that does not load is a `DatasetError` na
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,7 @@ def load_shard(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, EOFError, ValueError, KeyError) as exc:
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         raise DatasetError(f"unreadable shard {path}: {type(exc).__name__}: {exc}") from None
 
 

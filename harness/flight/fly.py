@@ -223,7 +223,7 @@ def check_setup(cfg: FlyConfig):
         except PointCloudError as exc:
             raise FlightSetupError(f"--pointcloud: {exc}") from None
     try:
-        prepare_out_dir(cfg.out, FLIGHT_RESULTS, cfg.force, what="flight results")
+        prepare_out_dir(cfg.out, FLIGHT_RESULTS, cfg.force, what="flight results", create=False)
     except OutputError as exc:
         raise FlightSetupError(str(exc)) from None
     if cfg.backend is Backend.EMBEDDED and not _udp_port_free(14540 + cfg.instance):

@@ -103,9 +103,11 @@ def safe_name(name: str, what: str = "name") -> str:
     return name
 
 
-def prepare_out_dir(out: Path | str, results: Iterable[str], force: bool, what: str = "results") -> Path:
-    """Make the output folder ``out``; refuse it when it is a file, or when it already holds any of
-    ``results`` (names relative to ``out``) and ``force`` is False. Returns ``out``."""
+def prepare_out_dir(out: Path | str, results: Iterable[str], force: bool, what: str = "results",
+                    create: bool = True) -> Path:
+    """Make the output folder ``out`` (``create``; else only check it); refuse it when it is a
+    file, or when it already holds any of ``results`` (names relative to ``out``) and ``force``
+    is False. Returns ``out``."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out} is a file; the output must be a directory")
@@ -113,7 +115,8 @@ def prepare_out_dir(out: Path | str, results: Iterable[str], force: bool, what: 
     if found and not force:
         raise OutputError(f"{out / found[0]} exists: earlier {what} would be overwritten; "
                           "pass --force to replace them (or choose another --out)")
-    out.mkdir(parents=True, exist_ok=True)
+    if create:
+        out.mkdir(parents=True, exist_ok=True)
     return out
 
 

@@ -399,7 +399,7 @@ def replay(
         from harness.outputs.files import prepare_out_dir
         from harness.replay.report import REPORT_FILES
 
-        prepare_out_dir(out, REPORT_FILES, force, what="replay report")
+        prepare_out_dir(out, REPORT_FILES, force, what="replay report", create=False)
     if isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}

@@ -21,14 +21,7 @@ import torch
 import yaml
 
 from harness.cli.main import run
-from harness.outputs.files import (
-    OutputError,
-    atomic_path,
-    atomic_savefig,
-    atomic_savez,
-    atomic_write_text,
-    contained,
-)
+from harness.outputs.files import OutputError, atomic_path, atomic_savefig, atomic_savez, atomic_write_text, contained
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -305,7 +298,7 @@ def test_internal_error_is_exit_3_with_traceback_only_under_v(capsys, monkeypatc
 def test_the_real_command_line(tmp_path, argv):
     (tmp_path / "zero.npz").write_bytes(b"")
     argv = [a.format(tmp=tmp_path) for a in argv]
-    r = subprocess.run([sys.executable, "-m", "harness.cli", *argv], cwd=REPO, capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "harness.cli", *argv], cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and "Aborted" not in r.stderr
     assert r.stderr.strip().startswith("error: ") and len(r.stderr.strip().splitlines()) == 1
@@ -429,19 +422,19 @@ def test_relabel_writes_only_into_out(tmp_path, capsys):
 
 
 def test_dataset_build_refuses_another_dataset(tmp_path):
-    from harness.dataset.build import _may_resume
+    from harness.dataset.build import may_resume
     from harness.dataset.masks import DatasetError
 
     d = fake_dataset(tmp_path / "ds", seed=0)
     same = {"seed": 0, "n_scenes": 3, "scans_per_scene": 2, "preset": "paper"}
-    assert _may_resume(d, same, force=False)
+    assert may_resume(d, same, force=False)
     for k, v in (("seed", 1), ("preset", "lidar_surface"), ("n_scenes", 4), ("scans_per_scene", 3)):
         with pytest.raises(DatasetError, match=k):
-            _may_resume(d, {**same, k: v}, force=False)
-        assert not _may_resume(d, {**same, k: v}, force=True)  # --force: every shard made anew
+            may_resume(d, {**same, k: v}, force=False)
+        assert not may_resume(d, {**same, k: v}, force=True)  # --force: every shard made anew
     (d / "manifest.json").unlink()
     with pytest.raises(DatasetError, match="without a manifest"):
-        _may_resume(d, same, force=False)
+        may_resume(d, same, force=False)
 
 
 def test_dataset_build_cli_refuses_another_dataset(tmp_path, capsys):
@@ -491,7 +484,7 @@ def test_sweep_with_a_failed_run_exits_1(tmp_path, capsys):
     rec = {"run_id": r.run_id, "params": dict(r.params), "outcome": "crashed", "returncode": 1, "run_wall_s": 1.0,
            "error": "exit status 1", "report": None}
     (rd / "report.json").write_text(json.dumps(rec))
-    rc, out_text, err = cli(capsys, "sweep", f, "--out", out)
+    rc, _, err = cli(capsys, "sweep", f, "--out", out)
     assert rc == 1, err
     assert "Traceback" not in err and "1 of 1 runs failed" in err
     assert (out / "results.csv").exists()

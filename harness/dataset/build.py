@@ -160,7 +160,7 @@ def build_dataset(
         raise DatasetError(f"need n_scenes >= 3 and scans_per_scene >= 1, got {n_scenes}, {scans_per_scene}")
     out = prepare_out_dir(out, (), force)
     identity = {"seed": seed, "n_scenes": n_scenes, "scans_per_scene": scans_per_scene, "preset": preset.name.lower()}
-    reuse = _may_resume(out, identity, force)
+    reuse = may_resume(out, identity, force)
     split = _splits(n_scenes, seed, val_fraction, test_fraction)
     rule = preset.value
     manifest: dict = {
@@ -213,7 +213,7 @@ def build_dataset(
     return manifest
 
 
-def _may_resume(out: Path, identity: dict, force: bool) -> bool:
+def may_resume(out: Path, identity: dict, force: bool) -> bool:
     """Whether the shards in ``out`` may be kept: its manifest is of the same dataset. Another
     dataset there (or shards without a manifest) is refused unless ``force`` (then: False)."""
     if (out / MANIFEST).exists():

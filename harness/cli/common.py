@@ -1,23 +1,47 @@
-"""What every command shares: the exit codes, usage errors, JSON output, ``KEY=VALUE`` options."""
+"""What every command shares: the exit codes, usage errors, JSON output, ``KEY=VALUE`` options,
+``--force``."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import zipfile
+from pathlib import Path
 
 import typer
 
 from harness.outputs.jsonio import jsonable as _jsonable
 
-EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
 
-class UsageError(Exception):
-    """A setup or usage problem: printed without a traceback, exit status 2."""
+class UsageError(ValueError):
+    """A setup or usage problem: printed on one line without a traceback, exit status 2."""
 
 
 def fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(EXIT_USAGE)
+    """Refuse the command line: ``error: msg`` on stderr, exit status 2 (via ``main.run``)."""
+    raise UsageError(msg)
+
+
+@contextlib.contextmanager
+def reading_user_file(path: Path):
+    """Inside the block, a reader's damage report on the user's file ``path`` (ValueError,
+    EOFError, OSError, a bad zip) is bad input: `UsageError` naming the file (exit 2). The
+    project's own error classes pass through unchanged (``main.run`` maps them)."""
+    try:
+        yield
+    except (EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
+        if type(exc).__module__.split(".")[0] in ("harness", "uavsar", "radar_emulator"):
+            raise
+        if (isinstance(exc, OSError) and not isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError))
+                and exc.errno is not None):  # disk full, I/O error: not the file's fault
+            raise
+        text = "; ".join(s.strip() for s in str(exc).splitlines() if s.strip()) or type(exc).__name__
+        raise UsageError(f"{path}: cannot read it: {type(exc).__name__}: {text}") from exc
+
+
+FORCE = typer.Option(False, "--force", help="Replace the earlier results in --out.")
 
 
 def emit_json(obj: dict) -> None:
@@ -46,9 +70,10 @@ def emit_bench(obj: dict, json_out: bool) -> None:
 
 
 def parse_params(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings to a dict, each value parsed as JSON when it is JSON, else kept as text."""
     out = {}
     for it in items:
-        if "=" not in it:
+        if "=" not in it or not it.split("=", 1)[0]:
             fail(f"--param expects KEY=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         try:

@@ -21,14 +21,14 @@ from uavsar.pointcloud.model import UNet3, UNetConfig, fuse_for_inference
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "unet.pt"
 DATASET_COMMAND = "uavsar dataset build --out runs/pc_dataset --scenes 64 --scans-per-scene 8 --seed 0"
 TRAIN_COMMAND = (
-    "uavsar train --dataset runs/pc_dataset --out uavsar/models/unet.pt --epochs 20 --seed 0 --max-train-scans 213"
+    "uavsar train --dataset runs/pc_dataset --out uavsar/models/unet.pt --force --epochs 20 --seed 0 --max-train-scans 213"
 )
 """The command that made the shipped checkpoint (after `DATASET_COMMAND`); see docs/pointcloud.md."""
 LIDAR_SURFACE_CHECKPOINT = DEFAULT_CHECKPOINT.with_name("unet_lidar_surface.pt")
 """A second shipped checkpoint, trained on `MaskPreset.LIDAR_SURFACE` masks (the lit lidar surfaces
 rather than the paper's lit blobs): `PointCloudModel(LIDAR_SURFACE_CHECKPOINT)`. Made by
 ``uavsar dataset relabel runs/pc_dataset --out runs/pc_dataset_surface`` then
-``uavsar train --dataset runs/pc_dataset_surface --out uavsar/models/unet_lidar_surface.pt --epochs 20 --seed 0 --max-train-scans 213``."""
+``uavsar train --dataset runs/pc_dataset_surface --out uavsar/models/unet_lidar_surface.pt --force --epochs 20 --seed 0 --max-train-scans 213``."""
 
 
 def check_input(x_XY: np.ndarray, grid: ModelGrid = MODEL_GRID) -> np.ndarray:
@@ -64,10 +64,51 @@ def threshold_points(x_XY: np.ndarray, threshold: float, grid: ModelGrid = MODEL
 
 def save_checkpoint(path: Path | str, model: UNet3, meta: dict) -> None:
     """Slim checkpoint: config, weights (float32) and ``meta`` (threshold, training summary)."""
+    save_atomic({"format": "uavsar-unet3/1", "config": model.config.to_dict(),
+                 "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta}, path)
+
+
+def save_atomic(obj, path: Path | str) -> None:
+    """``torch.save(obj)`` to a temporary name beside ``path``, fsync, rename: a killed run leaves
+    the old file or the whole new one. ``obj`` holds tensors and plain types only, so that
+    ``torch.load(..., weights_only=True)`` reads it back."""
+    import os
+    import tempfile
+
     path = Path(path)
+    if path.is_dir():
+        raise PointCloudError(f"{path} is a directory; a checkpoint is a file")
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": "uavsar-unet3/1", "config": model.config.to_dict(),
-                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": meta}, path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_safely(path: Path | str, what: str, hint: str = "") -> object:
+    """``torch.load(path, weights_only=True)``: tensors and plain types only; a pickle that would
+    build any other object (and so could run code) is refused with `PointCloudError`, as is a
+    damaged file; ``hint`` ends the message (what to do instead)."""
+    import re
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # UnpicklingError for a refused global, RuntimeError / EOFError for damage
+        text = str(exc).strip()
+        m = re.search(r"(?i)unsupported global:? (?:GLOBAL )?([\w.]+)", text)
+        if m:
+            why = f"it would call {m.group(1)}"
+        else:
+            why = text.splitlines()[0][:160] if text else ""
+        raise PointCloudError(f"{what} {path} is corrupt or unsafe, refused: only tensors and plain values are "
+                              f"loaded ({type(exc).__name__}: {why})" + (f"; {hint}" if hint else "")) from None
 
 
 def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tuple[UNet3, dict]:
@@ -76,8 +117,10 @@ def load_checkpoint(path: Path | str | None = None, *, fuse: bool = True) -> tup
     hint = f"make one with `{DATASET_COMMAND}` then `{TRAIN_COMMAND}`"
     if not p.exists():
         raise PointCloudError(f"no U-Net checkpoint at {p}; {hint}")
+    if p.is_dir():
+        raise PointCloudError(f"U-Net checkpoint {p} is a directory; {hint}")
+    ck = load_safely(p, "U-Net checkpoint", hint)  # weights_only: a crafted pickle's code never runs
     try:
-        ck = torch.load(p, map_location="cpu", weights_only=True)
         if not isinstance(ck, dict) or ck.get("format") != "uavsar-unet3/1":
             raise ValueError("not a uavsar U-Net checkpoint")
         model = UNet3(UNetConfig(**ck["config"]))

@@ -7,13 +7,15 @@ bound is a named constant with its reason; ``docs/reliability.md`` ("Limits") li
 
 from __future__ import annotations
 
+from harness.autopilots.px4.discover import MAX_INSTANCE
+
 SEED_MAX = 2**32 - 1
 """Seeds are ``numpy.random.SeedSequence`` entropy: non-negative; 32 bits is every seed a test,
 sweep or doc uses and keeps seeds printable in tables."""
 
-INSTANCE_MAX = 39
-"""Instance ``i`` takes UDP 14540 + i (and PX4's TCP 4560 + i); 14540 + 39 < 14580, where PX4's
-next port block starts (``harness.sweeps.execute.MAX_INSTANCES`` slots per host)."""
+INSTANCE_MAX = MAX_INSTANCE
+"""Instance ``i`` takes UDP 14540 + i (and PX4's TCP 4560 + i): the port plan's
+``harness.autopilots.px4.discover.MAX_INSTANCE``."""
 
 SPEED_MIN_M_S, SPEED_MAX_M_S = 0.05, 3.0
 """Commanded lateral speed: below 0.05 m/s a lateral pass of 2.5 m takes minutes of vehicle time

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.autopilots.px4.discover import MAX_INSTANCE
 from harness.flight.checks import evaluate_checks
 from harness.flight.lockstep import LOCKSTEP_STALL_S, Lockstep, PhysicsThread
 from harness.flight.record import FlightRecord
@@ -167,8 +168,6 @@ def default_backend(px4_path: str | None) -> str:
 FLIGHT_RESULTS = ("report.json", "flight.mcap")
 """A flight's results: an ``out`` holding one of them needs ``FlyConfig.force``."""
 
-MAX_INSTANCE = 39
-"""Instance ``i`` takes UDP 14540 + i and TCP 4560 + i; 14540 + 39 < 14580, PX4's next block."""
 
 
 def _udp_port_free(port: int) -> bool:

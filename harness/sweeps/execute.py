@@ -39,6 +39,7 @@ import threading
 import time
 from pathlib import Path
 
+from harness.autopilots.px4.discover import MAX_INSTANCE
 from harness.flight.fly import Backend
 from harness.outputs.files import OutputError, atomic_write_text, contained
 from harness.outputs.jsonio import jsonable
@@ -49,8 +50,8 @@ from harness.world.sim import AidingMode
 log = logging.getLogger(__name__)
 
 
-MAX_INSTANCES = 40
-"""Instance slots per host (14540 + 39 < 14580, PX4's next port block)."""
+MAX_INSTANCES = MAX_INSTANCE + 1
+"""Instance slots per host (the port plan's ``harness.autopilots.px4.discover.MAX_INSTANCE`` + 1)."""
 
 
 def _port_free(port: int, kind: int) -> bool:

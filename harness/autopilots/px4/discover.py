@@ -37,6 +37,9 @@ OFFBOARD_LOCAL_PORT_BASE = 14580
 """PX4's own end of the offboard link: UDP 14580 + instance."""
 GCS_PORT_BASE = 18570
 """PX4's ground-station link: UDP 18570 + instance."""
+MAX_INSTANCE = OFFBOARD_LOCAL_PORT_BASE - OFFBOARD_PORT_BASE - 1
+"""The highest instance id: 14540 + 39 < 14580, where PX4's own port block starts (every flight,
+embedded or PX4, takes UDP 14540 + instance)."""
 
 
 class Px4NotFound(FileNotFoundError):

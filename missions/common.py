@@ -75,6 +75,13 @@ STABILITY_CHECKS: tuple[Check, ...] = (
     Check("landed and disarmed", "stability.landed", "==", 1),
 )
 
+DEFAULT_CHECKS: tuple[Check, ...] = (
+    Check("autopilot velocity MAE", "odometry.velocity_mae_m_s", "<=", 0.05),
+    *STABILITY_CHECKS,
+)
+"""The checks of a user's mission file that defines no ``CHECKS``: the stability checks and the
+autopilot's velocity against truth (0.05 m/s, as the built-in hover and box missions)."""
+
 
 @dataclass
 class Phase:

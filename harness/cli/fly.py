@@ -12,7 +12,7 @@ from harness.cli.common import EXIT_CHECK_FAILED, EXIT_OK, emit_json, fail, pars
 
 
 def fly(
-    mission: str = typer.Argument("lateral_pass", help="Mission: lateral_pass, hover, altitude_steps, yaw_rotation, box."),
+    mission: str = typer.Argument("lateral_pass", help="Mission: lateral_pass, hover, altitude_steps, yaw_rotation, box, or a mission file PATH.py (async def run(drone, ctx))."),
     backend: Optional[str] = typer.Option(None, help="embedded or px4 (default: px4 when one is found, else embedded)."),
     px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL: an installed px4 or a build/px4_sitl_default dir "
                                                          "(PX4 backend only)."),

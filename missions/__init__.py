@@ -1,9 +1,9 @@
 """MAVSDK mission scripts: each is ``async def run(drone, ctx)`` plus ``main()`` for ``--url``.
 
-`load` takes one of the built-in names (``MISSIONS``) or the path of a user's own mission file:
-any ``.py`` file that defines ``async def run(drone, ctx)`` (the same contract as the built-in
-ones), with its own ``CHECKS`` and ``DEFAULTS`` if it has them, else `DEFAULT_CHECKS` and no
-parameters.
+`load` takes one of the built-in names (``MISSIONS``), the path of a user's own mission file
+(any ``.py`` file that defines ``async def run(drone, ctx)``, the same contract as the built-in
+ones, with its own ``CHECKS`` and ``DEFAULTS`` if it has them, else `DEFAULT_CHECKS` and no
+parameters), or a QGroundControl plan (``.plan``, :mod:`missions.plan`).
 """
 
 from __future__ import annotations
@@ -34,6 +34,10 @@ def load(name: str | Path) -> ModuleType:
     text = str(name)
     if text in MISSIONS:
         return importlib.import_module(f"missions.{text}")
+    if text.endswith(".plan"):
+        from missions.plan import load_plan
+
+        return load_plan(text)
     if text.endswith(".py") or "/" in text or Path(text).suffix:
         return load_file(Path(text))
     raise ValueError(f"unknown mission {text!r}; known: {', '.join(MISSIONS)}, or a mission file PATH.py")

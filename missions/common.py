@@ -82,6 +82,16 @@ DEFAULT_CHECKS: tuple[Check, ...] = (
 """The checks of a user's mission file that defines no ``CHECKS``: the stability checks and the
 autopilot's velocity against truth (0.05 m/s, as the built-in hover and box missions)."""
 
+PLAN_CHECKS: tuple[Check, ...] = (
+    Check("synthetic-array acceptance over the straight legs", "sar.acceptance_rate", ">=", 0.5, when_present=True),
+    Check("autopilot velocity MAE", "odometry.velocity_mae_m_s", "<=", 0.05),
+    *(c for c in STABILITY_CHECKS if "tracking" not in c.name),
+)
+"""The checks of a QGroundControl plan (``missions.plan``): the synthetic-array acceptance over its
+level legs flown across the heading (as ``lateral_pass``: 0.5; absent when the plan has none), the
+autopilot's velocity, and the stability checks but tracking: a plan's waypoints have no times, and
+the setpoints between them are the autopilot's own, so there is no commanded trajectory to track."""
+
 
 @dataclass
 class Phase:

@@ -9,7 +9,15 @@ MAE <= 0.05 m, and the common stability checks.
 
 from __future__ import annotations
 
-from missions.common import HOLD_DRIFT_LIMIT_M, STABILITY_CHECKS, Check, Drone, MissionContext, offboard_flight, standalone_main
+from missions.common import (
+    HOLD_DRIFT_LIMIT_M,
+    STABILITY_CHECKS,
+    Check,
+    Drone,
+    MissionContext,
+    offboard_flight,
+    standalone_main,
+)
 
 DEFAULTS = {"altitude_m": 1.5, "hold_s": 30.0}
 

@@ -17,14 +17,7 @@ from __future__ import annotations
 
 import math
 
-from missions.common import (
-    STABILITY_CHECKS,
-    Check,
-    Drone,
-    MissionContext,
-    offboard_flight,
-    standalone_main,
-)
+from missions.common import STABILITY_CHECKS, Check, Drone, MissionContext, offboard_flight, standalone_main
 
 DEFAULTS = {"altitude_m": 1.5, "speed_m_s": 0.5, "leg_m": 2.5, "passes": 4, "ramp_s": 1.0, "end_hold_s": 1.0}
 

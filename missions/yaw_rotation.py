@@ -8,7 +8,15 @@ Checks and limits: horizontal drift <= 0.5 m (`HOLD_DRIFT_LIMIT_M`), velocity MA
 
 from __future__ import annotations
 
-from missions.common import HOLD_DRIFT_LIMIT_M, STABILITY_CHECKS, Check, Drone, MissionContext, offboard_flight, standalone_main
+from missions.common import (
+    HOLD_DRIFT_LIMIT_M,
+    STABILITY_CHECKS,
+    Check,
+    Drone,
+    MissionContext,
+    offboard_flight,
+    standalone_main,
+)
 
 DEFAULTS = {"altitude_m": 1.5, "angle_deg": 90.0, "rate_deg_s": 20.0}
 

@@ -22,7 +22,8 @@ Behaviour follows PX4 (v1.15) where a mission script can see it:
   loiter-time, land, return, change speed) and holds after the last one.
 * RTL returns to home at ``max(current height, rtl_min_alt_m)`` and lands.
 * estimator failsafe: unhealthy in the air for ``failsafe_delay_s`` triggers HOLD or LAND
-  (``failsafe_action``); events are kept in :attr:`Commander.events`.
+  (``failsafe_action``; a vehicle already landing keeps landing); events are kept in
+  :attr:`Commander.events`.
 """
 
 from __future__ import annotations
@@ -572,8 +573,12 @@ class Commander:
             self._unhealthy_timer += dt_s
             if self._unhealthy_timer >= c.failsafe_delay_s and not self._failsafe:
                 self._failsafe = True
-                self._log(f"failsafe: estimator unhealthy ({est.reason}) -> {c.failsafe_action.value}")
-                self.land() if c.failsafe_action is FailsafeAction.LAND else self._start_hold()
+                # a vehicle already coming down keeps landing (flow and range end below the radars'
+                # minimum range, before the land detector has seen the touch-down): holding there
+                # would dead-reckon it across the floor
+                action = FailsafeAction.LAND if self.landed_state is LandedState.LANDING else c.failsafe_action
+                self._log(f"failsafe: estimator unhealthy ({est.reason}) -> {action.value}")
+                self.land() if action is FailsafeAction.LAND else self._start_hold()
         else:
             self._unhealthy_timer = 0.0
             if est.healthy and self._failsafe:

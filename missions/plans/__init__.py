@@ -1,0 +1,1 @@
+"""Example QGroundControl plans and their generator (`python -m missions.plans.generate`)."""

@@ -16,6 +16,7 @@ Each complex sample takes 4 bytes, so one frame is ``C V S * 4`` bytes.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
@@ -25,6 +26,22 @@ import numpy as np
 from uavsar.radar_config import RadarConfig
 
 INT16_MIN, INT16_MAX = -32768, 32767
+
+__all__ = [
+    "MAX_FRAMES",
+    "MAX_FRAME_BYTES",
+    "MAX_IN_MEMORY_BYTES",
+    "Dca1000Error",
+    "Dca1000WriteResult",
+    "DcaCapture",
+    "DcaLayout",
+    "expected_bytes",
+    "frames_to_words",
+    "open_dca1000",
+    "read_dca1000",
+    "words_to_frames",
+    "write_dca1000",
+]
 
 
 class Dca1000Error(ValueError):
@@ -174,14 +191,95 @@ def write_dca1000(
     return Dca1000WriteResult(path=path, n_bytes=len(data), n_frames=int(x.shape[0]), n_saturated=n_sat)
 
 
-def read_dca1000(
+MAX_FRAME_BYTES = 256 * 2**20
+"""Largest frame read [bytes] (256 MiB, ``4 C V S``). One frame is held in memory at a time, as
+complex64 (twice its bytes); the presets' frames are 0.29 MB (IWR1843) and 0.30 MB (IWR6843-ODS),
+so a larger one is a wrong chirp profile (or a ``.cfg`` far beyond the devices' chirp RAM)."""
+
+MAX_FRAMES = 1_000_000
+"""Most frames one capture may hold: 27.8 h at 10 Hz (the DCA1000 CLI splits its recordings into
+1 GB files anyway). It bounds the work a file can ask for; pass ``n_frames`` to read the first
+frames of a longer one."""
+
+MAX_IN_MEMORY_BYTES = 2 * 2**30
+"""Largest ``frames_FCVS`` (complex64) :func:`read_dca1000` builds at once [bytes] (2 GiB, about 3,500
+ODS frames); larger captures are read frame by frame with :func:`open_dca1000`."""
+
+
+@dataclass(frozen=True)
+class DcaCapture:
+    """A DCA1000 raw capture whose size has been checked, read one frame at a time.
+
+    Built by :func:`open_dca1000`. ``n_frames`` frames of ``frame_shape`` (C, V, S); a frame is
+    decoded from exactly the bytes that hold it (in the non-interleaved layout with ``C V S`` odd,
+    the I/Q pairs straddle frames, so the pair holding a frame's first or last sample is read too).
+    Memory does not grow with the file.
+    """
+
+    path: Path
+    frame_shape: tuple[int, int, int]
+    layout: DcaLayout
+    n_rx: int | None
+    n_frames: int
+
+    @property
+    def samples_per_frame(self) -> int:
+        """``P = C V S`` complex samples."""
+        return int(np.prod(self.frame_shape))
+
+    def byte_range(self, k: int) -> tuple[int, int, int]:
+        """``(offset, n_bytes, skip)``: where frame ``k``'s words lie, and how many leading complex
+        samples of the decoded span belong to frame ``k - 1`` (0 or 1, non-interleaved only)."""
+        p = self.samples_per_frame
+        if self.layout is DcaLayout.INTERLEAVED or p % 2 == 0:
+            return 4 * k * p, 4 * p, 0
+        q0, q1 = (k * p) // 2, (k * p + p - 1) // 2  # first and last pair (of 8 bytes) holding the frame
+        return 8 * q0, 8 * (q1 - q0 + 1), k * p - 2 * q0
+
+    def frame(self, k: int, fh=None) -> np.ndarray:
+        """Frame ``k`` as ``adc_CVS`` (C, V, S) complex64 [LSB]; ``fh`` an open binary handle to reuse."""
+        if not 0 <= k < self.n_frames:
+            raise IndexError(f"{self.path.name}: frame {k} out of range 0..{self.n_frames - 1}")
+        off, n, skip = self.byte_range(k)
+        if fh is None:
+            with open(self.path, "rb") as f:
+                return self.frame(k, f)
+        fh.seek(off)
+        buf = fh.read(n)
+        if len(buf) != n:
+            raise Dca1000Error(
+                f"{self.path.name}: frame {k} at byte offset {off}: read {len(buf)} of {n} bytes "
+                "(the file changed while it was read)"
+            )
+        words = np.frombuffer(buf, dtype="<i2")
+        c, v, s = self.frame_shape
+        if self.layout is DcaLayout.INTERLEAVED:
+            return words_to_frames(words, self.frame_shape, self.layout, self.n_rx)[0]
+        w = words.astype(np.float32).reshape(-1, 2, 2)  # (pairs, [I|Q], 2 samples)
+        z = (w[:, 0, :] + 1j * w[:, 1, :]).reshape(-1)[skip : skip + c * v * s]
+        return np.asarray(z, dtype=np.complex64).reshape(c, v, s)
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """Every frame in file order, each read when it is asked for (one open handle)."""
+        with open(self.path, "rb") as fh:
+            for k in range(self.n_frames):
+                yield self.frame(k, fh)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return self.frames()
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+
+def open_dca1000(
     path: str | Path,
     radar_or_shape: RadarConfig | tuple[int, int, int],
     layout: DcaLayout = DcaLayout.NON_INTERLEAVED,
     n_frames: int | None = None,
     n_rx: int | None = None,
-) -> np.ndarray:
-    """Read a DCA1000 raw capture into ``frames_FCVS`` (F, C, V, S) complex64 [LSB].
+) -> DcaCapture:
+    """Check a DCA1000 raw capture's size against the frame shape; read nothing else yet.
 
     Parameters
     ----------
@@ -194,8 +292,9 @@ def read_dca1000(
     Raises
     ------
     Dca1000Error
-        A file that is not a whole number of frames, or shorter than ``n_frames`` frames; the
-        message gives the bytes found and the bytes expected.
+        A file that is not a whole number of frames, or shorter than ``n_frames`` frames (the
+        message gives the bytes found and the bytes expected), a frame over `MAX_FRAME_BYTES`, or
+        more than `MAX_FRAMES` frames.
     """
     path = Path(path)
     if not path.is_file():
@@ -204,8 +303,13 @@ def read_dca1000(
     layout = DcaLayout(layout)
     if layout is DcaLayout.INTERLEAVED:
         n_rx = _n_rx(radar_or_shape, n_rx, shape[1])
-    size = os.path.getsize(path)
     per_frame = 4 * int(np.prod(shape))
+    if per_frame > MAX_FRAME_BYTES:
+        raise Dca1000Error(
+            f"{path.name}: a frame of C, V, S = {shape} is {per_frame} bytes, over the limit of "
+            f"{MAX_FRAME_BYTES} (MAX_FRAME_BYTES): check the chirp profile"
+        )
+    size = os.path.getsize(path)
     if n_frames is None:
         n_frames = size // per_frame
         if n_frames == 0 or size != expected_bytes(shape, n_frames, layout):
@@ -215,10 +319,47 @@ def read_dca1000(
                 f"{expected_bytes(shape, max(n_frames, 1), layout)} bytes: truncated or wrong shape"
             )
     else:
-        need = expected_bytes(shape, n_frames, layout)
-        if size < need:
+        if isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 1:
+            raise Dca1000Error(f"n_frames must be an integer >= 1, got {n_frames!r}")
+        n_frames = int(n_frames)
+        need = expected_bytes(shape, n_frames, layout) if n_frames <= MAX_FRAMES else 0
+        if need and size < need:
             raise Dca1000Error(
                 f"{path.name}: truncated, {size} bytes but {n_frames} frame(s) of C, V, S = {shape} need {need} bytes"
             )
-    words = np.fromfile(path, dtype="<i2", count=expected_bytes(shape, n_frames, layout) // 2)
-    return words_to_frames(words, shape, layout, n_rx)
+    if n_frames > MAX_FRAMES:
+        raise Dca1000Error(
+            f"{path.name}: {size} bytes hold {n_frames} frames of {per_frame} bytes, over the limit of "
+            f"{MAX_FRAMES} (MAX_FRAMES): read the first frames with n_frames, or split the capture"
+        )
+    return DcaCapture(path, shape, layout, n_rx, n_frames)
+
+
+def read_dca1000(
+    path: str | Path,
+    radar_or_shape: RadarConfig | tuple[int, int, int],
+    layout: DcaLayout = DcaLayout.NON_INTERLEAVED,
+    n_frames: int | None = None,
+    n_rx: int | None = None,
+) -> np.ndarray:
+    """Read a whole DCA1000 raw capture into ``frames_FCVS`` (F, C, V, S) complex64 [LSB].
+
+    Parameters as :func:`open_dca1000`, which streams frames instead; this one refuses a cube over
+    `MAX_IN_MEMORY_BYTES`.
+
+    Raises
+    ------
+    Dca1000Error
+        As :func:`open_dca1000`, or a cube too large to hold at once.
+    """
+    cap = open_dca1000(path, radar_or_shape, layout, n_frames, n_rx)
+    need = 8 * cap.samples_per_frame * cap.n_frames
+    if need > MAX_IN_MEMORY_BYTES:
+        raise Dca1000Error(
+            f"{cap.path.name}: {cap.n_frames} frames are {need} bytes as complex64, over the limit of "
+            f"{MAX_IN_MEMORY_BYTES} (MAX_IN_MEMORY_BYTES): read it frame by frame with open_dca1000"
+        )
+    out = np.empty((cap.n_frames, *cap.frame_shape), dtype=np.complex64)
+    for k, frame in enumerate(cap.frames()):
+        out[k] = frame
+    return out

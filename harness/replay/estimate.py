@@ -9,22 +9,27 @@ Velocity (front radar): point clouds in the radar frame (x boresight, y left, z 
 velocity positive receding) as
 
 - CSV with a header naming at least ``frame, t_s, x, y, z, v`` (optional ``snr``), one row per
-  detection, rows of a frame together;
+  detection, rows of a frame together, frames in increasing order;
 - NPZ with one ``(N, 4 or 5)`` array ``[x, y, z, v, (snr)]`` per frame (keys in natural order,
   e.g. ``frame_0, frame_1, ...``; an optional ``t_s`` array of the frame times);
 - a ROS 1/2 bag: a ``sensor_msgs/PointCloud2`` topic with fields x, y, z, velocity (and
   intensity or snr), stamped with the bag's record time from the first scan.
 
-Each function yields one JSON-ready ``dict`` per frame: the estimate, ``quality``, ``valid``,
-``reason``; NaN values come out as ``None`` (JSON ``null``). Bad frames are flagged there, never
-raised; a file that cannot be read at all raises `harness.logs.captures.CaptureError` with the reason.
+Each function yields one JSON-ready ``dict`` per frame: the file's frame number (the CSV's
+``frame`` column, the number ending an NPZ key, the scan's index in a bag, the frame's index in an
+ADC capture), the estimate, ``quality``, ``valid``, ``reason``; NaN values come out as ``None``
+(JSON ``null``). Bad frames are flagged there, never raised (a cloud with NaN or inf in a
+detection is ``not_finite``); a file that cannot be read raises
+`harness.logs.captures.CaptureError` naming the file and the place, before the first row when the
+damage is in its size or header, at the frame where it is found otherwise. Frames are read one at
+a time (`harness.logs.captures`), so memory does not grow with the file.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -32,7 +37,15 @@ from harness.logs.captures import CaptureError, radar_from_args, read_adc_frames
 from harness.outputs.jsonio import jsonable as _jsonable
 from radar_emulator.dca1000 import DcaLayout
 from uavsar.altimeter import AltimeterParams, AltitudeEstimate, AltitudeTracker
-from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, VelocityEstimate, estimate_ego_velocity
+from uavsar.ego_velocity import (
+    BEST_SOLVER,
+    EgoReason,
+    EgoSolver,
+    EgoVelocityParams,
+    VelocityEstimate,
+    estimate_ego_velocity,
+    invalid_estimate,
+)
 from uavsar.radar_config import RadarConfig
 
 __all__ = ["estimate_altitude_file", "estimate_velocity_file"]
@@ -83,13 +96,31 @@ def estimate_altitude_file(
         ``range_fft_m`` (coarse bin), ``sigma_m, snr_db, quality, valid, reason, n_candidates``.
     """
     cfg_radar = radar_from_args(radar, cfg)
-    frames = read_adc_frames(path, cfg_radar, layout)
     dt = cfg_radar.frame.frame_period_s if frame_period_s is None else float(frame_period_s)
     if not (math.isfinite(dt) and dt > 0):
         raise CaptureError(f"frame period must be finite and > 0, got {dt!r}")
+    frames = read_adc_frames(path, cfg_radar, layout)  # checked now, read frame by frame below
     tracker = AltitudeTracker(cfg_radar, params, initial_range_m=initial_range_m)
-    for k in range(frames.shape[0]):
-        yield _altitude_row(k, tracker.update(frames[k], k * dt))
+    for k, adc_CVS in enumerate(frames):
+        yield _altitude_row(k, tracker.update(adc_CVS, k * dt))
+
+
+def _non_finite(pts: np.ndarray, solver: str) -> VelocityEstimate | None:
+    """A flagged no-estimate for a cloud with NaN or inf in any detection, else None.
+
+    The solvers would drop such rows; a sensor that writes NaN is broken there, so the frame is
+    flagged (``not_finite``, with the count) rather than estimated from the rest unannounced.
+    """
+    a = np.asarray(pts)
+    if a.ndim != 2 or a.dtype.kind not in "iuf" or a.size == 0:
+        return None  # wrong shapes and empty clouds: the solver's own reasons
+    bad = ~np.all(np.isfinite(a), axis=1)
+    n_bad = int(bad.sum())
+    if not n_bad:
+        return None
+    first = int(np.flatnonzero(bad)[0])
+    return invalid_estimate(a.shape[0], EgoReason.NOT_FINITE, solver,
+                            f"{n_bad} of {a.shape[0]} detections have NaN or inf (first: detection {first})")
 
 
 def _velocity_row(k: int, t_s: float, n_points: int, est: VelocityEstimate) -> dict:
@@ -140,7 +171,7 @@ def estimate_velocity_file(
     Yields
     ------
     dict
-        ``frame, t_s, n_points, vx_m_s, vy_m_s, vz_m_s`` (radar frame), their 1-sigma,
+        ``frame`` (the file's own number, see `read_point_clouds`), ``t_s, n_points, vx_m_s, vy_m_s, vz_m_s`` (radar frame), their 1-sigma,
         ``quality, valid, reason, n_inliers, inlier_ratio, zero_velocity, solver``.
     """
     cfg = radar_from_args(radar)
@@ -152,7 +183,7 @@ def estimate_velocity_file(
         ) from None
     params = params or EgoVelocityParams(doppler_resolution_m_s=cfg.velocity_resolution_m_s)
     rng = np.random.default_rng(np.random.SeedSequence(seed))
-    for k, (t_s, pts) in enumerate(read_point_clouds(path, topic=topic, frame_period_s=cfg.frame.frame_period_s)):
-        est = estimate_ego_velocity(pts, key, params, rng)
+    for frame, t_s, pts in read_point_clouds(path, topic=topic, frame_period_s=cfg.frame.frame_period_s):
+        est = _non_finite(pts, key.value) or estimate_ego_velocity(pts, key, params, rng)
         n = int(pts.shape[0]) if getattr(pts, "ndim", 0) >= 1 else 0
-        yield _velocity_row(k, t_s, n, est)
+        yield _velocity_row(frame, t_s, n, est)

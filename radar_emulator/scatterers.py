@@ -35,7 +35,14 @@ from radar_emulator.geometry import check_pose, occluded
 from radar_emulator.materials import Material
 from radar_emulator.scene import CornerReflector, ObjectKind, Scene
 
-__all__ = ["Scatterers", "SceneScatterers", "backscatter_rcs_m2", "floor_cell_hash"]
+__all__ = [
+    "MAX_SURFACE_SCATTERERS",
+    "Scatterers",
+    "SceneScatterers",
+    "backscatter_rcs_m2",
+    "floor_cell_hash",
+    "surface_sample_count",
+]
 
 _OCCLUSION_EPS_M = 2e-3
 """A candidate is visible when the first hit along its ray is at least its distance minus this [m]."""
@@ -45,6 +52,12 @@ _TILE_M = 0.5
 
 _MAX_FLOOR_CELLS = 4_000_000
 """Refuse floor footprints with more cells than this (max range far too large for the spacing)."""
+
+MAX_SURFACE_SCATTERERS = 4_000_000
+"""Most surface scatterers a scene may be sampled into (walls, boxes, cylinders and movers at
+``spacing_m``), counted before any is drawn. Each takes about 100 bytes and sorting them into
+tiles twice that, so this is under 1 GiB; the shipped scenes take 88,303 (lab) and 197,949
+(arena) at the default 5 cm. Issue #20's 60 km wall would have been 1.4e8."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -109,18 +122,18 @@ class Scatterers:
         return self.amp**2
 
     @classmethod
-    def empty(cls) -> "Scatterers":
+    def empty(cls) -> Scatterers:
         """No scatterers."""
         return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
 
-    def take(self, index: np.ndarray) -> "Scatterers":
+    def take(self, index: np.ndarray) -> Scatterers:
         """The subset ``index`` (integer indices or a boolean mask)."""
         return Scatterers(
             self.pos_W[index], self.vel_W[index], self.amp[index], self.phase_rad[index], self.object_id[index]
         )
 
     @staticmethod
-    def concat(*parts: "Scatterers") -> "Scatterers":
+    def concat(*parts: Scatterers) -> Scatterers:
         """All scatterers of ``parts`` in order."""
         if not parts:
             return Scatterers.empty()
@@ -218,14 +231,14 @@ class _Samples:
     """Key of the ~``_TILE_M`` square tile of its face that each sample lies in (for culling)."""
 
     @staticmethod
-    def concat(parts: list["_Samples"]) -> "_Samples":
+    def concat(parts: list[_Samples]) -> _Samples:
         if not parts:
             z = np.zeros(0)
             i0 = np.zeros(0, dtype=np.int64)
             return _Samples(np.zeros((0, 3)), np.zeros((0, 3)), z, z, z, z, z, i0, i0)
         return _Samples(*(np.concatenate([getattr(p, f) for p in parts]) for f in _Samples.__dataclass_fields__))
 
-    def take(self, idx: np.ndarray) -> "_Samples":
+    def take(self, idx: np.ndarray) -> _Samples:
         return _Samples(*(getattr(self, f)[idx] for f in _Samples.__dataclass_fields__))
 
 
@@ -295,6 +308,25 @@ def _sample_cylinder(center_xy, z0, height, radius, material, oid, spacing, floo
         pos = np.column_stack([center_xy[0] + x[keep], center_xy[1] + y[keep], np.full(int(keep.sum()), z)])
         out.append(_make(pos, np.array([0.0, 0.0, sign]), cell, material, oid, tile[keep], rng))
     return out
+
+
+def _grid_cells(len_a: float, len_b: float, spacing: float) -> int:
+    """Cells :func:`_grid_jitter` makes on an ``len_a x len_b`` rectangle (same rounding)."""
+    return max(1, math.ceil(len_a / spacing - 1e-9)) * max(1, math.ceil(len_b / spacing - 1e-9))
+
+
+def surface_sample_count(scene: Scene, spacing_m: float) -> int:
+    """Upper bound of the surface scatterers :class:`SceneScatterers` draws for ``scene`` at
+    ``spacing_m`` (exact for boxes and cylinder sides; a cap counts its whole square grid), from
+    the sizes alone, before any is drawn."""
+    n = 0
+    for half in scene.oriented_boxes.half_M3:
+        a, b, c = (2.0 * float(h) for h in half)
+        n += 2 * (_grid_cells(b, c, spacing_m) + _grid_cells(a, c, spacing_m) + _grid_cells(a, b, spacing_m))
+    bodies = [(c.radius_m, c.height_m, 2) for c in scene.cylinders] + [(m.radius_m, m.height_m, 1) for m in scene.movers]
+    for r, h, caps in bodies:
+        n += _grid_cells(2 * math.pi * r, h, spacing_m) + caps * _grid_cells(2 * r, 2 * r, spacing_m)
+    return n
 
 
 # ---------------------------------------------------------------------------------------------
@@ -421,6 +453,15 @@ class SceneScatterers:
         self.spacing_m = float(spacing_m)
         self.floor_spacing_m = float(floor_spacing_m)
         fz = scene.floor.z_m
+
+        n_samples = surface_sample_count(scene, self.spacing_m)
+        if n_samples > MAX_SURFACE_SCATTERERS:
+            from radar_emulator.scene import SceneError
+
+            raise SceneError(
+                f"{scene.source or scene.name}: {n_samples} surface scatterers at a {self.spacing_m:g} m pitch, over "
+                f"the limit of {MAX_SURFACE_SCATTERERS} (MAX_SURFACE_SCATTERERS): smaller surfaces or a coarser spacing_m"
+            )
 
         parts: list[_Samples] = []
         boxes = scene.oriented_boxes

@@ -16,39 +16,74 @@ from __future__ import annotations
 
 import importlib.resources
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from radar_emulator.materials import BUILTIN_MATERIALS, Material, MaterialError, get_material
 
 __all__ = [
-    "SceneError",
-    "PathMode",
-    "ObjectKind",
-    "Floor",
-    "Wall",
+    "MAX_COORD_M",
+    "MAX_OBJECTS",
+    "MAX_OBJECT_SIZE_M",
+    "MAX_SCENE_FILE_BYTES",
+    "MAX_SPEED_M_S",
+    "MAX_WAYPOINTS",
     "Box",
-    "Cylinder",
     "CornerReflector",
+    "Cylinder",
+    "Floor",
     "MovingObject",
-    "Start",
-    "PassLine",
-    "Scene",
+    "ObjectKind",
     "OrientedBoxes",
+    "PassLine",
+    "PathMode",
+    "Scene",
+    "SceneError",
+    "Start",
     "VerticalCylinders",
+    "Wall",
+    "available_scenes",
     "load_scene",
     "parse_scene",
-    "available_scenes",
 ]
 
 
 class SceneError(ValueError):
     """A scene that is malformed (file, entry and reason in the message) or a pose inside a solid."""
+
+
+MAX_COORD_M = 1000.0
+"""Largest coordinate of any point of a scene [m] (``|x|, |y|, |z|``). The radars see 10-50 m; a
+scene reaching past a kilometre is a unit slip (millimetres for metres) or a typo, and its
+surfaces alone would ask for more scatterers than any frame can use."""
+
+MAX_OBJECT_SIZE_M = 200.0
+"""Largest size of one primitive [m]: a wall's length, height or thickness, a box's side, a
+cylinder's radius or height, a mover's body, a reflector's edge. A 200 m wall 3 m high is
+480,000 scatterers at the emulator's 5 cm pitch; the 60 km wall of issue #20 asked for 1.4e8
+(tens of GiB) before anything checked it."""
+
+MAX_OBJECTS = 10_000
+"""Most primitives in one scene (walls, boxes, cylinders, reflectors and movers together): every
+ray of the occlusion test and the lidar is tested against every box and cylinder, so the cost of a
+frame grows with the count (the shipped scenes have 40 and 30)."""
+
+MAX_WAYPOINTS = 10_000
+"""Most waypoints of one moving object (a path is walked by a search over its vertices)."""
+
+MAX_SPEED_M_S = 50.0
+"""Fastest moving object [m/s]: people walk at 1-2 m/s; past 50 m/s an object crosses a
+radar's whole range in a second, which the emulator's per-frame range-migration model is not for."""
+
+MAX_SCENE_FILE_BYTES = 4 * 2**20
+"""Largest scene YAML read [bytes] (4 MiB); the shipped scenes are under 8 KiB, and a scene at
+`MAX_OBJECTS` of one-line entries is about 1 MiB."""
 
 
 class PathMode(str, Enum):
@@ -81,10 +116,31 @@ class ObjectKind(str, Enum):
 def _num(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise SceneError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        raise SceneError(f"{name} must be finite, got an integer of {len(str(abs(int(value))))} digits") from None
     if not math.isfinite(value):
         raise SceneError(f"{name} must be finite, got {value!r}")
     return value
+
+
+def _coord(name: str, value: float) -> float:
+    if abs(value) > MAX_COORD_M:
+        raise SceneError(f"{name} = {value!r} m is farther than {MAX_COORD_M:g} m from the origin (MAX_COORD_M)")
+    return value
+
+
+def _size(name: str, value: float) -> float:
+    if value > MAX_OBJECT_SIZE_M:
+        raise SceneError(f"{name} = {value!r} m exceeds {MAX_OBJECT_SIZE_M:g} m (MAX_OBJECT_SIZE_M)")
+    return value
+
+
+def _coords(name: str, values: tuple[float, ...]) -> tuple[float, ...]:
+    for i, v in enumerate(values):
+        _coord(f"{name}[{i}]", v)
+    return values
 
 
 def _pos(name: str, value: Any, *, allow_zero: bool = False) -> float:
@@ -131,7 +187,7 @@ class Floor:
 
     def __post_init__(self) -> None:
         _material("floor.material", self.material)
-        _set(self, "z_m", _num("floor.z_m", self.z_m))
+        _set(self, "z_m", _coord("floor.z_m", _num("floor.z_m", self.z_m)))
 
 
 @dataclass(frozen=True)
@@ -151,14 +207,16 @@ class Wall:
     thickness_m: float = 0.1
 
     def __post_init__(self) -> None:
-        _set(self, "p0_xy", _vec("p0_xy", self.p0_xy, 2))
-        _set(self, "p1_xy", _vec("p1_xy", self.p1_xy, 2))
-        _set(self, "height_m", _pos("height_m", self.height_m))
-        _set(self, "z0_m", _num("z0_m", self.z0_m))
-        _set(self, "thickness_m", _pos("thickness_m", self.thickness_m))
+        _set(self, "p0_xy", _coords("p0_xy", _vec("p0_xy", self.p0_xy, 2)))
+        _set(self, "p1_xy", _coords("p1_xy", _vec("p1_xy", self.p1_xy, 2)))
+        _set(self, "height_m", _size("height_m", _pos("height_m", self.height_m)))
+        _set(self, "z0_m", _coord("z0_m", _num("z0_m", self.z0_m)))
+        _set(self, "thickness_m", _size("thickness_m", _pos("thickness_m", self.thickness_m)))
         _material("material", self.material)
         if self.length_m < 1e-6:
             raise SceneError(f"zero-length wall: p0_xy == p1_xy == {self.p0_xy}")
+        _size("length (|p1_xy - p0_xy|)", self.length_m)
+        _coord("top (z0_m + height_m)", self.z0_m + self.height_m)
 
     @property
     def length_m(self) -> float:
@@ -200,11 +258,12 @@ class Box:
     material: Material = BUILTIN_MATERIALS["wood"]
 
     def __post_init__(self) -> None:
-        _set(self, "center_xyz", _vec("center_xyz", self.center_xyz, 3))
+        _set(self, "center_xyz", _coords("center_xyz", _vec("center_xyz", self.center_xyz, 3)))
         size = _vec("size_xyz", self.size_xyz, 3)
         for i, s in enumerate(size):
             if s <= 0:
                 raise SceneError(f"size_xyz[{i}] must be > 0, got {s!r}")
+            _size(f"size_xyz[{i}]", s)
         _set(self, "size_xyz", size)
         _set(self, "yaw_rad", _num("yaw_rad", self.yaw_rad))
         _material("material", self.material)
@@ -230,10 +289,10 @@ class Cylinder:
     material: Material = BUILTIN_MATERIALS["metal"]
 
     def __post_init__(self) -> None:
-        _set(self, "center_xy", _vec("center_xy", self.center_xy, 2))
-        _set(self, "radius_m", _pos("radius_m", self.radius_m))
-        _set(self, "height_m", _pos("height_m", self.height_m))
-        _set(self, "z0_m", _num("z0_m", self.z0_m))
+        _set(self, "center_xy", _coords("center_xy", _vec("center_xy", self.center_xy, 2)))
+        _set(self, "radius_m", _size("radius_m", _pos("radius_m", self.radius_m)))
+        _set(self, "height_m", _size("height_m", _pos("height_m", self.height_m)))
+        _set(self, "z0_m", _coord("z0_m", _num("z0_m", self.z0_m)))
         _material("material", self.material)
 
 
@@ -260,8 +319,8 @@ class CornerReflector:
     HALF_POWER_HALF_ANGLE_RAD = math.radians(20.0)
 
     def __post_init__(self) -> None:
-        _set(self, "pos_xyz", _vec("pos_xyz", self.pos_xyz, 3))
-        _set(self, "edge_m", _pos("edge_m", self.edge_m))
+        _set(self, "pos_xyz", _coords("pos_xyz", _vec("pos_xyz", self.pos_xyz, 3)))
+        _set(self, "edge_m", _size("edge_m", _pos("edge_m", self.edge_m)))
         _set(self, "yaw_rad", _num("yaw_rad", self.yaw_rad))
         _set(self, "elevation_rad", _num("elevation_rad", self.elevation_rad))
 
@@ -320,17 +379,22 @@ class MovingObject:
             wps = wps.tolist()
         if isinstance(wps, (str, bytes)) or not hasattr(wps, "__len__") or len(wps) < 1:
             raise SceneError(f"waypoints_xy must be a list of [x, y] points, got {self.waypoints_xy!r}")
-        _set(self, "waypoints_xy", tuple(_vec(f"waypoints_xy[{i}]", p, 2) for i, p in enumerate(wps)))
+        if len(wps) > MAX_WAYPOINTS:
+            raise SceneError(f"waypoints_xy has {len(wps)} points, more than {MAX_WAYPOINTS} (MAX_WAYPOINTS)")
+        _set(self, "waypoints_xy",
+             tuple(_coords(f"waypoints_xy[{i}]", _vec(f"waypoints_xy[{i}]", p, 2)) for i, p in enumerate(wps)))
         _set(self, "speed_m_s", _pos("speed_m_s", self.speed_m_s, allow_zero=True))
+        if self.speed_m_s > MAX_SPEED_M_S:
+            raise SceneError(f"speed_m_s = {self.speed_m_s!r} exceeds {MAX_SPEED_M_S:g} m/s (MAX_SPEED_M_S)")
         try:
             _set(self, "mode", PathMode(self.mode))
         except ValueError:
             raise SceneError(
                 f"mode must be one of {', '.join(m.value for m in PathMode)}, got {self.mode!r}"
             ) from None
-        _set(self, "radius_m", _pos("radius_m", self.radius_m))
-        _set(self, "height_m", _pos("height_m", self.height_m))
-        _set(self, "z0_m", _num("z0_m", self.z0_m))
+        _set(self, "radius_m", _size("radius_m", _pos("radius_m", self.radius_m)))
+        _set(self, "height_m", _size("height_m", _pos("height_m", self.height_m)))
+        _set(self, "z0_m", _coord("z0_m", _num("z0_m", self.z0_m)))
         _set(self, "t0_s", _num("t0_s", self.t0_s))
         _material("material", self.material)
         if self.speed_m_s > 0 and self.path_length_m < 1e-6:
@@ -414,9 +478,9 @@ class Start:
     """Suggested hover height above the floor for the first hold [m]."""
 
     def __post_init__(self) -> None:
-        _set(self, "position_xy", _vec("position_xy", self.position_xy, 2))
+        _set(self, "position_xy", _coords("position_xy", _vec("position_xy", self.position_xy, 2)))
         _set(self, "yaw_rad", _num("yaw_rad", self.yaw_rad))
-        _set(self, "height_m", _pos("height_m", self.height_m))
+        _set(self, "height_m", _coord("height_m", _pos("height_m", self.height_m)))
 
 
 @dataclass(frozen=True)
@@ -429,9 +493,9 @@ class PassLine:
     yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        _set(self, "start_xy", _vec("start_xy", self.start_xy, 2))
-        _set(self, "end_xy", _vec("end_xy", self.end_xy, 2))
-        _set(self, "height_m", _pos("height_m", self.height_m))
+        _set(self, "start_xy", _coords("start_xy", _vec("start_xy", self.start_xy, 2)))
+        _set(self, "end_xy", _coords("end_xy", _vec("end_xy", self.end_xy, 2)))
+        _set(self, "height_m", _coord("height_m", _pos("height_m", self.height_m)))
         _set(self, "yaw_rad", _num("yaw_rad", self.yaw_rad))
         if math.dist(self.start_xy, self.end_xy) < 1e-6:
             raise SceneError("lateral pass has zero length")
@@ -517,6 +581,9 @@ class Scene:
                 if not isinstance(item, cls):
                     raise SceneError(f"{attr}[{i}] must be a {cls.__name__}, got {type(item).__name__}")
             _set(self, attr, items)
+        n = sum(len(getattr(self, a)) for a in ("walls", "boxes", "cylinders", "reflectors", "movers"))
+        if n > MAX_OBJECTS:
+            raise SceneError(f"scene {self.name!r} has {n} objects, more than {MAX_OBJECTS} (MAX_OBJECTS)")
 
     # -- ids --
     @property
@@ -739,8 +806,12 @@ def load_scene(path_or_name: str | Path) -> Scene:
     import yaml
 
     path = Path(path_or_name)
-    if path.is_file():
-        text, label, source = path.read_text(encoding="utf-8"), path.name, str(path)
+    try:
+        is_file = path.is_file()
+    except OSError as exc:  # a name too long for the file system, say
+        raise SceneError(f"{str(path_or_name)[:80]}: cannot be a scene file ({exc.strerror or exc})") from None
+    if is_file:
+        text, label, source = _read_scene_text(path), path.name, str(path)
     else:
         name = str(path_or_name)
         res = importlib.resources.files(_SCENE_PACKAGE) / _SCENE_DIR / f"{name}.yaml"
@@ -754,40 +825,61 @@ def load_scene(path_or_name: str | Path) -> Scene:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise SceneError(f"{label}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise SceneError(f"{label}: not valid YAML: nested too deeply") from None
     return parse_scene(data, label=label, source=source)
+
+
+def _read_scene_text(path: Path) -> str:
+    """The file's text, refusing one over `MAX_SCENE_FILE_BYTES` or not UTF-8."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_SCENE_FILE_BYTES:
+            raise SceneError(f"{path.name}: {size} bytes, over the limit of {MAX_SCENE_FILE_BYTES} (MAX_SCENE_FILE_BYTES)")
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{path.name}: byte {exc.start}: not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise SceneError(f"{path.name}: cannot read: {exc.strerror or exc}") from None
 
 
 def _convert(label: str, entry: str, key: str, kind: str, value: Any, materials: Mapping[str, Material]) -> Any:
     where = f"{label}: {entry}.{key}"
     if kind == _F:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SceneError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
-        if not math.isfinite(value):
-            raise SceneError(f"{where}: expected a finite number, got {value!r}")
+            raise SceneError(f"{where}: expected a number, got {type(value).__name__} {_short(value)}")
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an integer beyond float
+            finite = False
+        if not finite:
+            raise SceneError(f"{where}: expected a finite number, got {_short(value)}")
         return float(value)
     if kind in (_V2, _V3):
         n = 2 if kind == _V2 else 3
         if not isinstance(value, list) or len(value) != n:
-            raise SceneError(f"{where}: expected a list of {n} numbers, got {type(value).__name__} {value!r}")
+            raise SceneError(f"{where}: expected a list of {n} numbers, got {type(value).__name__} {_short(value)}")
         return tuple(_convert(label, entry, f"{key}[{i}]", _F, v, materials) for i, v in enumerate(value))
     if kind == _PATH:
         if not isinstance(value, list) or not value:
-            raise SceneError(f"{where}: expected a list of [x, y] points, got {type(value).__name__} {value!r}")
+            raise SceneError(f"{where}: expected a list of [x, y] points, got {type(value).__name__} {_short(value)}")
+        if len(value) > MAX_WAYPOINTS:
+            raise SceneError(f"{where}: {len(value)} points, more than {MAX_WAYPOINTS} (MAX_WAYPOINTS)")
         return tuple(_convert(label, entry, f"{key}[{i}]", _V2, v, materials) for i, v in enumerate(value))
     if kind == _STR:
         if not isinstance(value, str):
-            raise SceneError(f"{where}: expected a string, got {type(value).__name__} {value!r}")
+            raise SceneError(f"{where}: expected a string, got {type(value).__name__} {_short(value)}")
         return value
     if kind == _MODE:
         try:
             return PathMode(value)
         except ValueError:
             raise SceneError(
-                f"{where}: expected one of {', '.join(m.value for m in PathMode)}, got {value!r}"
+                f"{where}: expected one of {', '.join(m.value for m in PathMode)}, got {_short(value)}"
             ) from None
     if kind == _MAT:
         if not isinstance(value, str):
-            raise SceneError(f"{where}: expected a material name, got {type(value).__name__} {value!r}")
+            raise SceneError(f"{where}: expected a material name, got {type(value).__name__} {_short(value)}")
         try:
             return get_material(value, materials)
         except MaterialError as exc:
@@ -795,16 +887,25 @@ def _convert(label: str, entry: str, key: str, kind: str, value: Any, materials:
     raise AssertionError(kind)  # pragma: no cover - schema kinds are closed
 
 
+def _short(value: Any, n: int = 80) -> str:
+    """``repr(value)`` cut to ``n`` characters (a message quotes a value, not a whole file)."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int too long for repr
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
 def _entry_kwargs(
     label: str, entry: str, schema_name: str, raw: Any, materials: Mapping[str, Material]
 ) -> dict[str, Any]:
     schema = _SCHEMAS[schema_name]
     if not isinstance(raw, dict):
-        raise SceneError(f"{label}: {entry}: expected a mapping of keys, got {type(raw).__name__} {raw!r}")
+        raise SceneError(f"{label}: {entry}: expected a mapping of keys, got {type(raw).__name__} {_short(raw)}")
     for key in raw:
         if key not in schema:
             raise SceneError(
-                f"{label}: {entry}: unknown key {key!r} in {entry} (allowed: {', '.join(schema)})"
+                f"{label}: {entry}: unknown key {_short(key)} in {entry} (allowed: {', '.join(schema)})"
             )
     for key, (_, required) in schema.items():
         if required and key not in raw:
@@ -826,6 +927,13 @@ def _build(label: str, entry: str, cls: type, kwargs: dict[str, Any]) -> Any:
         raise SceneError(f"{label}: {entry}: {exc}") from None
 
 
+def _scene(label: str, **kwargs: Any) -> Scene:
+    try:
+        return Scene(**kwargs)
+    except SceneError as exc:
+        raise SceneError(f"{label}: {exc}") from None
+
+
 def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None) -> Scene:
     """Build a :class:`Scene` from the parsed YAML mapping ``data`` (format: ``docs/scenes.md``).
 
@@ -835,10 +943,10 @@ def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None)
         raise SceneError(f"{label}: the top level must be a mapping, got {type(data).__name__}")
     for key in data:
         if key not in _TOP_KEYS:
-            raise SceneError(f"{label}: unknown top-level key {key!r} (allowed: {', '.join(_TOP_KEYS)})")
+            raise SceneError(f"{label}: unknown top-level key {_short(key)} (allowed: {', '.join(_TOP_KEYS)})")
     name = data.get("name", Path(label).stem)
     if not isinstance(name, str) or not name:
-        raise SceneError(f"{label}: name: expected a non-empty string, got {name!r}")
+        raise SceneError(f"{label}: name: expected a non-empty string, got {_short(name)}")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise SceneError(f"{label}: description: expected a string, got {type(description).__name__}")
@@ -847,6 +955,8 @@ def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None)
     raw_mats = data.get("materials") or {}
     if not isinstance(raw_mats, dict):
         raise SceneError(f"{label}: materials: expected a mapping name -> parameters")
+    if len(raw_mats) > MAX_OBJECTS:
+        raise SceneError(f"{label}: materials: {len(raw_mats)} entries, more than {MAX_OBJECTS} (MAX_OBJECTS)")
     for mname, raw in raw_mats.items():
         entry = f"materials.{mname}"
         kw = _entry_kwargs(label, entry, "materials.*", raw, materials)
@@ -862,6 +972,8 @@ def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None)
         raw_list = data.get(key) or []
         if not isinstance(raw_list, list):
             raise SceneError(f"{label}: {key}: expected a list of entries, got {type(raw_list).__name__}")
+        if len(raw_list) > MAX_OBJECTS:
+            raise SceneError(f"{label}: {key}: {len(raw_list)} entries, more than {MAX_OBJECTS} (MAX_OBJECTS)")
         items = []
         for i, raw in enumerate(raw_list):
             entry = f"{key}[{i}]"
@@ -876,7 +988,8 @@ def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None)
         lateral = _build(
             label, "lateral_pass", PassLine, _entry_kwargs(label, "lateral_pass", "lateral_pass", data["lateral_pass"], materials)
         )
-    return Scene(
+    return _scene(
+        label,
         name=name,
         floor=floor,
         walls=tuple(lists["walls"]),

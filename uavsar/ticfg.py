@@ -20,6 +20,7 @@ taken from ``base`` (a preset) when the TX and RX counts match, else a uniform l
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,12 +28,39 @@ import numpy as np
 
 from uavsar.radar_config import AntennaArray, ChirpConfig, FrameConfig, RadarConfig, RadarConfigError
 
+__all__ = ["MAX_ADC_SAMPLES", "MAX_CFG_BYTES", "MAX_CHIRP_INDEX", "MAX_LOOPS", "TiCfgError", "load_ti_cfg", "parse_ti_cfg"]
+
 
 class TiCfgError(ValueError):
     """A ``.cfg`` that cannot be turned into a radar configuration; the message names the line."""
 
 
 _N_FIELDS = {"profileCfg": 14, "chirpCfg": 8, "frameCfg": 7, "channelCfg": 2}
+
+MAX_CFG_BYTES = 1 * 2**20
+"""Largest ``.cfg`` read [bytes] (1 MiB); the SDK's profiles are 1-3 KiB of commands."""
+
+MAX_CHIRP_INDEX = 511
+"""Largest chirp index of ``chirpCfg`` / ``frameCfg``: the devices' chirp RAM holds 512 chirp
+definitions (indices 0-511, mmWave SDK user guide, chirpCfg)."""
+
+MAX_LOOPS = 255
+"""Most chirp loops of ``frameCfg`` (numLoops 1-255 in the mmWave SDK user guide)."""
+
+MAX_ADC_SAMPLES = 4096
+"""Most ADC samples per chirp (``numAdcSamples``). The xWR1xxx / xWR6xxx ADC buffers hold far fewer
+complex samples per RX; the bound keeps the frame a ``.cfg`` can describe (loops x chirps x RX x
+samples) within what a reader can hold."""
+
+# Fields that must be integers: command -> {index: (name, low, high)}
+_INT_FIELDS: dict[str, dict[int, tuple[str, int, int]]] = {
+    "profileCfg": {0: ("profileId", 0, 255), 9: ("numAdcSamples", 2, MAX_ADC_SAMPLES)},
+    "chirpCfg": {0: ("startIdx", 0, MAX_CHIRP_INDEX), 1: ("endIdx", 0, MAX_CHIRP_INDEX),
+                 2: ("profileId", 0, 255), 7: ("txEnable", 0, 255)},
+    "frameCfg": {0: ("chirpStartIdx", 0, MAX_CHIRP_INDEX), 1: ("chirpEndIdx", 0, MAX_CHIRP_INDEX),
+                 2: ("numLoops", 1, MAX_LOOPS)},
+    "channelCfg": {0: ("rxChannelEn", 0, 255), 1: ("txChannelEn", 0, 255)},
+}
 
 
 @dataclass(frozen=True)
@@ -51,13 +79,22 @@ def _parse_lines(text: str, source: str) -> dict[str, list[_Line]]:
         name, *fields = line.split()
         if name not in _N_FIELDS:
             continue
+        text = raw.strip() if len(raw) <= 200 else raw.strip()[:197] + "..."
         if len(fields) < _N_FIELDS[name]:
-            raise TiCfgError(f"{source}:{i}: {name} needs {_N_FIELDS[name]} fields, got {len(fields)}: {raw.strip()!r}")
+            raise TiCfgError(f"{source}:{i}: {name} needs {_N_FIELDS[name]} fields, got {len(fields)}: {text!r}")
         try:
             args = tuple(float(f) for f in fields)
         except ValueError:
-            raise TiCfgError(f"{source}:{i}: {name} has a non-numeric field: {raw.strip()!r}") from None
-        cmds.setdefault(name, []).append(_Line(i, raw.strip(), args))
+            raise TiCfgError(f"{source}:{i}: {name} has a non-numeric field: {text!r}") from None
+        bad = [k + 1 for k, a in enumerate(args) if not math.isfinite(a)]
+        if bad:
+            raise TiCfgError(f"{source}:{i}: {name} field {bad[0]} is {fields[bad[0] - 1]!r}, not a finite number: {text!r}")
+        for k, (field, lo, hi) in _INT_FIELDS[name].items():
+            a = args[k]
+            if not (a.is_integer() and lo <= a <= hi):
+                raise TiCfgError(f"{source}:{i}: {name} {field} (field {k + 1}) must be an integer in "
+                                 f"{lo}..{hi}, got {fields[k]!r}: {text!r}")
+        cmds.setdefault(name, []).append(_Line(i, text, args))
     return cmds
 
 
@@ -153,7 +190,10 @@ def load_ti_cfg(path: str | Path, *, base: RadarConfig | None = None) -> RadarCo
     """Read and parse a ``.cfg`` file (see `parse_ti_cfg`)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8", errors="replace")
+        size = p.stat().st_size
+        if size > MAX_CFG_BYTES:
+            raise TiCfgError(f"{p}: {size} bytes, over the limit of {MAX_CFG_BYTES} (MAX_CFG_BYTES): not a TI .cfg")
+        text = p.read_bytes().decode("utf-8", errors="replace")
     except OSError as e:
         raise TiCfgError(f"cannot read TI cfg {p}: {e}") from None
     return parse_ti_cfg(text, base=base, source=str(p))

@@ -13,6 +13,7 @@ start: one clock for radar and IMU.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
@@ -226,6 +227,17 @@ def read_ti_mmwave_bag(
     if not path.exists():
         raise RealDataError(f"no such bag: {path}")
     time_source = BagTime(time_source)
+    try:
+        return _read_ti_mmwave_bag(AnyReader, path, radar_topic, imu_topic, trigger_topic, time_source)
+    except RealDataError:
+        raise
+    except Exception as e:  # noqa: BLE001 - rosbags' errors (empty, truncated, not a bag) share no public base
+        size = f"{path.stat().st_size} bytes" if path.is_file() else "folder"
+        raise RealDataError(f"{path.name}: cannot read bag ({size}): {type(e).__name__}: {e}") from None
+
+
+def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str, trigger_topic: str | None,
+                        time_source: BagTime) -> FieldLog:
     radar_raw: list[tuple[float, np.ndarray]] = []
     imu_rows: list[tuple] = []
     trig: list[float] = []
@@ -292,25 +304,76 @@ class RadarCalibration:
 
 
 def read_calibration(path: str | Path) -> RadarCalibration:
-    """Read ``calib_ti_mmwave_rospkg.yaml`` (l_b_r_*, q_b_r_*, radar_frame_ms, radar_rate, topic_*)."""
+    """Read ``calib_ti_mmwave_rospkg.yaml`` (l_b_r_*, q_b_r_*, radar_frame_ms, radar_rate, topic_*).
+
+    Raises RealDataError naming the file and the key: missing, unreadable or not a YAML mapping,
+    an extrinsic missing or not a finite number, a quaternion not of unit norm.
+    """
+    doc = read_yaml_mapping(path, "calibration file")
+    name = path.name
+    p = np.array([_finite(doc, f"l_b_r_{a}", name) for a in "xyz"])
+    q = np.array([_finite(doc, f"q_b_r_{a}", name) for a in "xyzw"])
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
+        raise RealDataError(f"{name}: q_b_r has norm {n}, not a unit quaternion")
+    frame_ms = _finite(doc, "radar_frame_ms", name, positive=True) if "radar_frame_ms" in doc else float("nan")
+    rate = _finite(doc, "radar_rate", name, positive=True) if "radar_rate" in doc else float("nan")
+    topics = {k: v for k, v in doc.items() if isinstance(k, str) and k.startswith("topic_")}
+    for k, v in topics.items():
+        if v is not None and not isinstance(v, str):
+            raise RealDataError(f"{name}: {k}: expected a topic name (string), got {type(v).__name__}")
+    return RadarCalibration(p_BR_B=p, q_BR_xyzw=q / n, radar_frame_s=frame_ms * 1e-3, radar_rate_hz=rate, topics=topics)
+
+
+MAX_YAML_BYTES = 1 * 2**20
+"""Largest calibration / field-map YAML read [bytes] (1 MiB); ``calib_ti_mmwave_rospkg.yaml`` is 576 bytes."""
+
+
+def read_yaml_mapping(path: str | Path, what: str) -> dict:
+    """A small YAML file's top-level mapping; RealDataError (naming the file) for anything else.
+
+    Refuses a missing or unreadable file, one over `MAX_YAML_BYTES`, text that is not UTF-8 or
+    not YAML, and a document that is not a mapping with string keys.
+    """
     import yaml
 
     path = Path(path)
     if not path.is_file():
-        raise RealDataError(f"no such calibration file: {path}")
-    doc = yaml.safe_load(path.read_text())
+        raise RealDataError(f"no such {what}: {path}")
     try:
-        p = np.array([doc[f"l_b_r_{a}"] for a in "xyz"], dtype=float)
-        q = np.array([doc[f"q_b_r_{a}"] for a in "xyzw"], dtype=float)
-    except (KeyError, TypeError) as e:
-        raise RealDataError(f"{path.name}: missing extrinsic {e}") from None
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
-        raise RealDataError(f"{path.name}: q_b_r has norm {n}, not a unit quaternion")
-    return RadarCalibration(
-        p_BR_B=p,
-        q_BR_xyzw=q / n,
-        radar_frame_s=float(doc.get("radar_frame_ms", float("nan"))) * 1e-3,
-        radar_rate_hz=float(doc.get("radar_rate", float("nan"))),
-        topics={k: v for k, v in doc.items() if k.startswith("topic_")},
-    )
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise RealDataError(f"{path.name}: {size} bytes, over the limit of {MAX_YAML_BYTES} (MAX_YAML_BYTES)")
+        doc = yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise RealDataError(f"{path.name}: byte {e.start}: not UTF-8 text ({e.reason})") from None
+    except OSError as e:
+        raise RealDataError(f"{path.name}: cannot read: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise RealDataError(f"{path.name}: not valid YAML: {e}") from None
+    except RecursionError:
+        raise RealDataError(f"{path.name}: not valid YAML: nested too deeply") from None
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise RealDataError(f"{path.name}: the top level must be a mapping of keys, got {type(doc).__name__}")
+    bad = [k for k in doc if not isinstance(k, str)]
+    if bad:
+        raise RealDataError(f"{path.name}: keys must be strings, got {str(bad[0])[:40]!r}")
+    return doc
+
+
+def _finite(doc: dict, key: str, name: str, *, positive: bool = False) -> float:
+    """``doc[key]`` as a finite float (``> 0`` if ``positive``); RealDataError naming the key."""
+    if key not in doc:
+        raise RealDataError(f"{name}: missing extrinsic {key!r}")
+    v = doc[key]
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+    try:
+        ok = ok and math.isfinite(v) and (v > 0 or not positive)
+    except OverflowError:
+        ok = False
+    if not ok:
+        shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
+        raise RealDataError(f"{name}: {key}: expected a finite{' positive' if positive else ''} number, got {shown}")
+    return float(v)

@@ -36,9 +36,16 @@ import numpy as np
 
 from harness.logs.reader import MissingTopicError
 from harness.logs.schema import LogError
-from radar_emulator.realdata import BagTime, FieldLog, RealDataError, read_calibration, read_ti_mmwave_bag
+from radar_emulator.realdata import (
+    BagTime,
+    FieldLog,
+    RealDataError,
+    read_calibration,
+    read_ti_mmwave_bag,
+    read_yaml_mapping,
+)
 
-__all__ = ["BodyAxes", "FieldMap", "FieldRun", "read_field_map", "find_field_map", "read_field_log"]
+__all__ = ["FIELD_MAP_KEYS", "BodyAxes", "FieldMap", "FieldRun", "find_field_map", "read_field_log", "read_field_map"]
 
 _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
@@ -78,24 +85,39 @@ class FieldMap:
             raise LogError(f"field map p_BR_m must have shape (3,), got {np.asarray(self.p_BR_m).shape}")
 
 
+FIELD_MAP_KEYS = (
+    "topic_imu", "topic_radar_scan", "topic_radar_trigger",
+    "l_b_r_x", "l_b_r_y", "l_b_r_z", "q_b_r_x", "q_b_r_y", "q_b_r_z", "q_b_r_w",
+    "radar_frame_ms", "radar_rate", "imu_axes", "time_source",
+)
+"""Every key a field map may have (the module docstring); any other is refused, so a misspelt
+optional key (``imu_axis: frd``) is not silently left at its default."""
+
+
 def read_field_map(path: str | Path) -> FieldMap:
     """Read a field-map YAML (``calib_ti_mmwave_rospkg.yaml`` works as it is).
 
-    Raises LogError for a missing file, missing topics or extrinsics, or a bad value.
+    Raises LogError naming the file and the key: a missing, unreadable or oversized file
+    (`radar_emulator.realdata.MAX_YAML_BYTES`), text that is not a YAML mapping, a key not in
+    `FIELD_MAP_KEYS`, missing topics or extrinsics, or a bad value.
     """
-    import yaml
-
     path = Path(path)
     try:
+        doc = read_yaml_mapping(path, "field map")
+        unknown = [k for k in doc if k not in FIELD_MAP_KEYS]
+        if unknown:
+            raise LogError(f"{path.name}: unknown key {unknown[0][:60]!r} (allowed: {', '.join(FIELD_MAP_KEYS)})")
         cal = read_calibration(path)
     except RealDataError as e:
         raise LogError(str(e)) from None
-    doc = yaml.safe_load(path.read_text()) or {}
+    for key in ("imu_axes", "time_source"):
+        if key in doc and not isinstance(doc[key], str):
+            raise LogError(f"{path.name}: {key}: expected a string, got {type(doc[key]).__name__}")
     try:
         axes = BodyAxes(str(doc.get("imu_axes", "flu")).lower())
         ts = BagTime(str(doc.get("time_source", "record")).lower())
     except ValueError as e:
-        raise LogError(f"{path.name}: {e}") from None
+        raise LogError(f"{path.name}: {str(e)[:200]}") from None
     imu, radar = doc.get("topic_imu"), doc.get("topic_radar_scan")
     if not imu or not radar:
         raise LogError(f"{path.name}: needs topic_imu and topic_radar_scan, has {sorted(k for k in doc if k.startswith('topic_'))}")

@@ -74,6 +74,15 @@ RUN_ID_SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _PX4_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
 
+MAX_RUNS = 10_000
+"""Most runs one sweep file may define (the cross product of ``vary`` and ``seeds``, or ``runs``):
+at a minute or more a flight, 10,000 runs are a week of one machine. Counted before any run is
+built, so ``seeds: 1000000000`` is refused at once rather than filling memory."""
+
+MAX_SWEEP_FILE_BYTES = 1 * 2**20
+"""Largest sweep YAML read [bytes] (1 MiB); the example sweeps are under 2 KiB."""
+
+
 class SweepFileError(ValueError):
     """A sweep file is malformed; the message names the file and the entry."""
 
@@ -231,11 +240,18 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        size = path.stat().st_size
+        if size > MAX_SWEEP_FILE_BYTES:
+            raise SweepFileError(f"{path}: {size} bytes, over the limit of {MAX_SWEEP_FILE_BYTES} (MAX_SWEEP_FILE_BYTES)")
+        data = yaml.safe_load(path.read_bytes().decode("utf-8"))
     except OSError as exc:
         raise SweepFileError(f"{path}: cannot read the sweep file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SweepFileError(f"{path}: byte {exc.start}: not UTF-8 text ({exc.reason})") from None
     except yaml.YAMLError as exc:
         raise SweepFileError(f"{path}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise SweepFileError(f"{path}: not valid YAML: nested too deeply") from None
     return parse_sweep(data, source=path)
 
 
@@ -273,6 +289,23 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
             raise err(entry, f"parameter names are strings, got {key!r}")
         return key, _validate_param(key, value, backend, str(mission), mission_keys, lambda w: err(f"{entry}", w))
 
+    def number(entry: str, default: float) -> float:
+        v = data.get(entry, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise err(entry, f"must be a number, got {_short(v)}")
+        try:
+            return float(v)
+        except OverflowError:
+            raise err(entry, f"must be a finite number, got {_short(v)}") from None
+
+    for entry, kinds, what in (("flight_log", (bool,), "true or false"), ("px4_path", (str, type(None)), "a path"),
+                               ("name", (str, int, float), "a string")):
+        if entry in data and not isinstance(data[entry], kinds):
+            raise err(entry, f"must be {what}, got {_short(data[entry])}")
+    images = data.get("images", 0)
+    if isinstance(images, bool) or not isinstance(images, int) or images < 0:
+        raise err("images", f"must be an integer >= 0, got {_short(images)}")
+
     fixed: dict[str, Any] = {}
     if "scene" in data:
         fixed[SCENE_KEY] = check_param("scene", SCENE_KEY, data["scene"])[1]
@@ -286,23 +319,36 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
     raw_vary = data.get("vary", {}) or {}
     if not isinstance(raw_vary, dict):
         raise err("vary", f"must be a mapping of parameter: [values], got {type(raw_vary).__name__}")
+    n_product = 1
     for k, vals in raw_vary.items():
         vals = _as_list(vals, err(f"vary.{k}", ""))
         if not vals:
             raise err(f"vary.{k}", "no values")
+        n_product *= len(vals)
+        if n_product > MAX_RUNS:
+            raise err(f"vary.{k}", f"the cross product reaches {n_product} runs, over the limit of {MAX_RUNS} (MAX_RUNS)")
         if k in fixed:
             raise err(f"vary.{k}", "is also fixed")
         if k == SEED_KEY and "seeds" in data:
             raise err(f"vary.{k}", "seeds are given twice (top-level 'seeds' and 'vary.seed')")
         axes.append(Axis(k, tuple(check_param(f"vary.{k}", k, v)[1] for v in vals)))
-        if len(set(json.dumps(v) for v in axes[-1].values)) != len(vals):
+        if len({json.dumps(v) for v in axes[-1].values}) != len(vals):
             raise err(f"vary.{k}", "repeats a value")
 
     if "seeds" in data:  # seeds vary fastest: the last axis of the cross product
         seeds = data["seeds"]
         if isinstance(seeds, int) and not isinstance(seeds, bool):
+            if not 1 <= seeds <= MAX_RUNS:
+                raise err("seeds", f"a count of seeds must be in 1..{MAX_RUNS} (MAX_RUNS), got {_short(seeds)}")
             seeds = list(range(seeds))
-        axes.append(Axis(SEED_KEY, tuple(check_param("seeds", SEED_KEY, s)[1] for s in _as_list(seeds, err("seeds", "")))))
+        seeds = _as_list(seeds, err("seeds", ""))
+        if not seeds:
+            raise err("seeds", "no values")
+        if len(seeds) * (n_product if raw_vary else 1) > MAX_RUNS:
+            raise err("seeds", f"{len(seeds)} seeds make more than {MAX_RUNS} runs (MAX_RUNS)")
+        axes.append(Axis(SEED_KEY, tuple(check_param("seeds", SEED_KEY, s)[1] for s in seeds)))
+        if len({json.dumps(v) for v in axes[-1].values}) != len(seeds):
+            raise err("seeds", "repeats a value")
 
     run_list = None
     if "runs" in data:
@@ -312,6 +358,8 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
         if not isinstance(raw_runs, list) or not raw_runs:
             raise err("runs", "must be a non-empty list of {parameter: value} mappings")
         seed_axis = axes.pop() if axes else None
+        if len(raw_runs) * (len(seed_axis.values) if seed_axis else 1) > MAX_RUNS:
+            raise err("runs", f"{len(raw_runs)} entries make more than {MAX_RUNS} runs (MAX_RUNS)")
         entries = []
         for i, entry in enumerate(raw_runs):
             if not isinstance(entry, dict):
@@ -331,17 +379,19 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
     for i, b in enumerate(_as_list(data.get("bands", []), err("bands", ""))):
         if not isinstance(b, dict) or not {"axis", "low", "high"} <= set(b):
             raise err(f"bands[{i}]", "needs axis, low, high (and optionally label)")
+        if any(isinstance(b[k], bool) or not isinstance(b[k], (int, float)) for k in ("low", "high")):
+            raise err(f"bands[{i}]", f"low and high must be numbers, got {_short(b['low'])}, {_short(b['high'])}")
         try:
             bands.append(Band(str(b["axis"]), float(b["low"]), float(b["high"]), str(b.get("label", ""))))
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise err(f"bands[{i}]", str(exc)) from None
 
     try:
         spec = SweepSpec(
             name=str(data.get("name", src.stem)), source=src, mission=str(mission), backend=backend, aiding=aiding,
             px4_path=data.get("px4_path"), fixed=tuple(fixed.items()), axes=tuple(axes), run_list=run_list,
-            deadline_s=float(data.get("deadline_s", 900.0)), max_rtf=float(data.get("max_rtf", 4.0)),
-            flight_log=bool(data.get("flight_log", False)), images=int(data.get("images", 0)),
+            deadline_s=number("deadline_s", 900.0), max_rtf=number("max_rtf", 4.0),
+            flight_log=bool(data.get("flight_log", False)), images=images,
             figures=tuple(figures), bands=tuple(bands),
         )
     except (TypeError, ValueError) as exc:
@@ -354,22 +404,31 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
         seen[r.run_id] = i
         try:  # every run's autopilot and emulator settings construct
             fly_overrides(spec, r)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, ArithmeticError) as exc:
             raise SweepFileError(f"{src}: run {r.run_id}: {exc}") from None
     return spec
+
+
+def _short(value: Any, n: int = 60) -> str:
+    """``repr(value)`` cut to ``n`` characters."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int too long for repr
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _enum(cls, value: Any, e: SweepFileError):
     try:
         return cls(value)
-    except ValueError:
-        raise SweepFileError(f"{e.args[0]}{value!r} is not one of {', '.join(m.value for m in cls)}") from None
+    except (ValueError, TypeError):
+        raise SweepFileError(f"{e.args[0]}{_short(value)} is not one of {', '.join(m.value for m in cls)}") from None
 
 
 def _as_list(v: Any, e: SweepFileError) -> list:
     if isinstance(v, (list, tuple)):
         return list(v)
-    raise SweepFileError(f"{e.args[0]}must be a list, got {v!r}")
+    raise SweepFileError(f"{e.args[0]}must be a list, got {_short(v)}")
 
 
 def _validate_param(key: str, value: Any, backend: Backend, mission: str, mission_keys: set, err) -> Any:
@@ -382,19 +441,25 @@ def _validate_param(key: str, value: Any, backend: Backend, mission: str, missio
     except ValueError:
         raise err(f"{key!r} is not a parameter; use seed, scene, mission.<name>, autopilot.<name>, "
                   "impairments.front.<field> or impairments.down.<field>") from None
-    if isinstance(value, (dict, list)):
-        raise err(f"{key}: a value must be a scalar, got {value!r}")
+    if value is not None and not isinstance(value, (str, int, float, bool)):
+        raise err(f"{key}: a value must be a number, string or boolean, got {type(value).__name__} {_short(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise err(f"{key}: a value must be finite, got {value!r}")
     if kind_e is ParamKind.SEED:
-        if name or isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise err(f"seed must be an integer >= 0, got {value!r}")
+        if name or isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**63:
+            raise err(f"seed must be an integer >= 0 (64 bits), got {_short(value)}")
         return value
     if kind_e is ParamKind.SCENE:
         from radar_emulator.scene import available_scenes
 
         if name or not isinstance(value, str):
-            raise err(f"scene must be a scene name or YAML path, got {value!r}")
-        if value not in available_scenes() and not Path(value).is_file():
-            raise err(f"unknown scene {value!r}; packaged: {', '.join(available_scenes())}")
+            raise err(f"scene must be a scene name or YAML path, got {_short(value)}")
+        try:
+            known = value in available_scenes() or Path(value).is_file()
+        except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+            known = False
+        if not known:
+            raise err(f"unknown scene {_short(value)}; packaged: {', '.join(available_scenes())}")
         return value
     if not name:
         raise err(f"{key!r} needs a name after '{kind}.'")

@@ -313,7 +313,8 @@ def read_calibration(path: str | Path) -> RadarCalibration:
     name = path.name
     p = np.array([_finite(doc, f"l_b_r_{a}", name) for a in "xyz"])
     q = np.array([_finite(doc, f"q_b_r_{a}", name) for a in "xyzw"])
-    n = float(np.linalg.norm(q))
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e308-sized entries: an inf norm, refused below
+        n = float(np.linalg.norm(q))
     if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
         raise RealDataError(f"{name}: q_b_r has norm {n}, not a unit quaternion")
     frame_ms = _finite(doc, "radar_frame_ms", name, positive=True) if "radar_frame_ms" in doc else float("nan")

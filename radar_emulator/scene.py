@@ -958,7 +958,7 @@ def parse_scene(data: Any, *, label: str = "<scene>", source: str | None = None)
     if len(raw_mats) > MAX_OBJECTS:
         raise SceneError(f"{label}: materials: {len(raw_mats)} entries, more than {MAX_OBJECTS} (MAX_OBJECTS)")
     for mname, raw in raw_mats.items():
-        entry = f"materials.{mname}"
+        entry = f"materials.{str(mname)[:60]}"
         kw = _entry_kwargs(label, entry, "materials.*", raw, materials)
         materials[str(mname)] = _build(label, entry, Material, {"name": str(mname), **kw})
 

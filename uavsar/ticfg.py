@@ -88,12 +88,12 @@ def _parse_lines(text: str, source: str) -> dict[str, list[_Line]]:
             raise TiCfgError(f"{source}:{i}: {name} has a non-numeric field: {text!r}") from None
         bad = [k + 1 for k, a in enumerate(args) if not math.isfinite(a)]
         if bad:
-            raise TiCfgError(f"{source}:{i}: {name} field {bad[0]} is {fields[bad[0] - 1]!r}, not a finite number: {text!r}")
+            raise TiCfgError(f"{source}:{i}: {name} field {bad[0]} is {fields[bad[0] - 1][:20]!r}, not a finite number: {text!r}")
         for k, (field, lo, hi) in _INT_FIELDS[name].items():
             a = args[k]
             if not (a.is_integer() and lo <= a <= hi):
                 raise TiCfgError(f"{source}:{i}: {name} {field} (field {k + 1}) must be an integer in "
-                                 f"{lo}..{hi}, got {fields[k]!r}: {text!r}")
+                                 f"{lo}..{hi}, got {fields[k][:20]!r}: {text!r}")
         cmds.setdefault(name, []).append(_Line(i, text, args))
     return cmds
 

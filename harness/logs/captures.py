@@ -87,6 +87,12 @@ _ARCHIVE_ERRORS = (
 )
 
 
+def _short(text: str, n: int = 60) -> str:
+    """``repr(text)`` cut to ``n`` characters (a message quotes a cell, not a line)."""
+    r = repr(text)
+    return r if len(r) <= n else r[: n - 3] + "..."
+
+
 class CaptureError(ValueError):
     """A capture file that cannot be read (missing, wrong size, wrong columns, unknown radar); the
     message names the file, the place in it and what was expected."""
@@ -196,10 +202,10 @@ def _npz_members(zf: zipfile.ZipFile, p: Path) -> dict[str, zipfile.ZipInfo]:
         if info.is_dir():
             continue
         if not info.filename.endswith(".npy"):
-            raise CaptureError(f"{p.name}: entry {info.filename!r} is not a .npy array (np.savez writes only those)")
+            raise CaptureError(f"{p.name}: entry {_short(info.filename)} is not a .npy array (np.savez writes only those)")
         name = info.filename[: -len(".npy")]
         if name in out:
-            raise CaptureError(f"{p.name}: array {name!r} appears twice")
+            raise CaptureError(f"{p.name}: array {_short(name)} appears twice")
         out[name] = info
     return out
 
@@ -253,8 +259,8 @@ def _npz_adc(p: Path) -> Iterator[np.ndarray]:
         keys = list(members)
         key = "adc_CVS" if "adc_CVS" in members else (keys[0] if len(keys) == 1 else None)
         if key is None:
-            raise CaptureError(f"{p.name}: no 'adc_CVS' array (arrays: {keys[:20]})")
-        where = f"{p.name}: {key}"
+            raise CaptureError(f"{p.name}: no 'adc_CVS' array (arrays: {_short(keys[:20], 200)})")
+        where = f"{p.name}: {key[:60]}"
         with _zip_member(zf, members[key], where) as fh:
             h = _npy_header(fh, where)
     _check_adc_header(h, where)
@@ -375,7 +381,8 @@ def _csv_layout(p: Path, header: list[str] | None) -> _CsvLayout:
     names = tuple(h.strip().lower() for h in header)
     missing = [c for c in _CSV_REQUIRED if c not in names]
     if missing:
-        raise CaptureError(f"{p.name}: line 1: CSV lacks columns {missing}; header is {header[:20]} (expected {expected})")
+        raise CaptureError(f"{p.name}: line 1: CSV lacks columns {missing}; header is {_short(header[:20], 200)} "
+                           f"(expected {expected})")
     twice = sorted({c for c in (*_CSV_REQUIRED, "snr") if names.count(c) > 1})
     if twice:
         raise CaptureError(f"{p.name}: line 1: columns {twice} appear more than once in the header")
@@ -392,13 +399,13 @@ def _frame_number(cell: str, p: Path, line: int) -> int:
         try:
             f = float(text)
         except ValueError:
-            what = "empty" if not text else f"{cell!r} is not an integer"
+            what = "empty" if not text else f"{_short(cell)} is not an integer"
             raise CaptureError(f"{p.name}: line {line}: frame cell {what}; every row needs its frame number") from None
         if not (math.isfinite(f) and f.is_integer()):
-            raise CaptureError(f"{p.name}: line {line}: frame cell {cell!r} is not an integer") from None
+            raise CaptureError(f"{p.name}: line {line}: frame cell {_short(cell)} is not an integer") from None
         k = int(f)
     if abs(k) > _INT64_MAX:
-        raise CaptureError(f"{p.name}: line {line}: frame number {cell!r} does not fit in 64 bits")
+        raise CaptureError(f"{p.name}: line {line}: frame number {_short(cell)} does not fit in 64 bits")
     return k
 
 
@@ -414,8 +421,8 @@ def _csv_values(rows: list[list[str]], lines: list[int], lay: _CsvLayout, p: Pat
             try:
                 float(row[c])
             except ValueError:
-                what = "empty" if not row[c].strip() else f"{row[c]!r} is not a number"
-                raise CaptureError(f"{p.name}: line {line}: column {lay.names[c]!r} {what}") from None
+                what = "empty" if not row[c].strip() else f"{_short(row[c])} is not a number"
+                raise CaptureError(f"{p.name}: line {line}: column {_short(lay.names[c])} {what}") from None
     raise AssertionError("unreachable: numpy refused a value that float() accepts")  # pragma: no cover
 
 
@@ -520,7 +527,7 @@ def _read_npz(p: Path, frame_period_s: float) -> Iterator[CloudFrame]:
         with _open_zip(p) as zf:
             infos = _npz_members(zf, p)
             for i, k in enumerate(keys):
-                pts = _npz_cloud_array(zf, infos[k], f"{p.name}: {k}")
+                pts = _npz_cloud_array(zf, infos[k], f"{p.name}: {k[:60]}")
                 yield CloudFrame(numbers[i], float(t[i]) if t is not None else i * frame_period_s, pts)
 
     return frames()

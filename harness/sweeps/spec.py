@@ -265,17 +265,20 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
 
     src = Path(source)
 
-    def err(entry: str, what: str) -> SweepFileError:
-        return SweepFileError(f"{src}: {entry}: {what}")
+    def err(entry: str, what: str) -> SweepFileError:  # a message quotes a key or value, never a whole file
+        entry = entry if len(entry) <= 100 else entry[:97] + "..."
+        return SweepFileError(f"{src}: {entry}: {what if len(what) <= 400 else what[:397] + '...'}")
 
     if not isinstance(data, dict):
         raise SweepFileError(f"{src}: the sweep file must be a mapping, got {type(data).__name__}")
-    unknown = sorted(set(data) - _TOP_KEYS)
+    unknown = sorted((k for k in data if k not in _TOP_KEYS), key=str)
     if unknown:
-        raise err(unknown[0], f"unknown entry; known: {', '.join(sorted(_TOP_KEYS))}")
+        raise err(str(unknown[0]), f"unknown entry; known: {', '.join(sorted(_TOP_KEYS))}")
     if "mission" not in data:
         raise err("mission", f"missing; one of {', '.join(missions.MISSIONS)}")
     mission = data["mission"]
+    if not isinstance(mission, str):
+        raise err("mission", f"must be a mission name, one of {', '.join(missions.MISSIONS)}; got {_short(mission)}")
     try:
         mission_mod = missions.load(str(mission))
     except ValueError as exc:

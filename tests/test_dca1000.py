@@ -117,3 +117,55 @@ def test_bad_inputs(tmp_path):
     (tmp_path / "z.bin").write_bytes(b"\0" * 256)
     with pytest.raises(Dca1000Error, match="n_rx"):
         read_dca1000(tmp_path / "z.bin", (2, 8, 4), DcaLayout.INTERLEAVED)
+
+
+def test_capture_streams_frame_by_frame(tmp_path):
+    """A 6 GB capture (sparse: zeros) is opened and its first frames read without reading the
+    rest; memory stays at a frame's worth. read_dca1000 refuses to build the whole cube."""
+    import tracemalloc
+
+    from radar_emulator.dca1000 import MAX_IN_MEMORY_BYTES, open_dca1000
+
+    radar = iwr6843_ods()
+    per_frame = 4 * int(np.prod(radar.adc_shape))
+    n = 6_000_000_000 // per_frame
+    path = tmp_path / "big.bin"
+    with open(path, "wb") as f:
+        f.truncate(n * per_frame)
+    cap = open_dca1000(path, radar)
+    assert cap.n_frames == len(cap) == n
+    tracemalloc.start()
+    frames = iter(cap)
+    for _ in range(5):
+        assert next(frames).shape == radar.adc_shape
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 * per_frame  # a frame's words and its complex64 copy, not the file
+    np.testing.assert_array_equal(cap.frame(n - 1), 0)
+    with pytest.raises(Dca1000Error, match=f"over the limit of {MAX_IN_MEMORY_BYTES}"):
+        read_dca1000(path, radar)
+
+
+def test_frame_count_limit(tmp_path):
+    from radar_emulator.dca1000 import MAX_FRAMES, open_dca1000
+
+    path = tmp_path / "many.bin"
+    with open(path, "wb") as f:
+        f.truncate(8 * (MAX_FRAMES + 1))  # frames of 2 samples
+    with pytest.raises(Dca1000Error, match=rf"{MAX_FRAMES + 1} frames of 8 bytes, over the limit of {MAX_FRAMES}"):
+        open_dca1000(path, (1, 1, 2))
+    assert open_dca1000(path, (1, 1, 2), n_frames=10).n_frames == 10
+
+
+def test_frames_straddling_pairs_read_alone(tmp_path, rng):
+    """C V S odd (non-interleaved): frame k's first sample shares an I/Q pair with frame k - 1's
+    last; each frame read alone equals the whole-stream decoding."""
+    from radar_emulator.dca1000 import open_dca1000, words_to_frames
+
+    frames = _random_frames(rng, (5, 1, 3, 3))
+    words, _ = frames_to_words(frames)
+    (tmp_path / "odd.bin").write_bytes(words.tobytes())
+    cap = open_dca1000(tmp_path / "odd.bin", (1, 3, 3))
+    for k in (4, 0, 3, 1, 2):
+        np.testing.assert_array_equal(cap.frame(k), frames[k])
+    np.testing.assert_array_equal(words_to_frames(words, (1, 3, 3)), frames)

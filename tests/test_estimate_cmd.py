@@ -137,3 +137,53 @@ def test_velocity_from_real_bag(realdata):
     assert all(b["t_s"] > a["t_s"] for a, b in zip(rows, rows[1:]))
     with pytest.raises(CaptureError, match="no topic"):
         list(estimate_velocity_file(realdata / BAG, topic="/nope"))
+
+
+def test_csv_rows_carry_the_files_frame_numbers_and_flag_nan(tmp_path, rng):
+    """Frames 7, 12, 40 come out as 7, 12, 40 (not 0, 1, 2); quoted cells are one field; a frame
+    with a NaN detection is a flagged no-estimate, never estimated from the rest unannounced."""
+    v = np.array([0.5, 0.2, 0.0])
+    lines = ["frame,t_s,x,y,z,v,snr"]
+    for k in (7, 12, 40):
+        c = _cloud(v, 60, rng)
+        if k == 12:
+            c[3, 2] = np.nan
+        lines += [f'"{k}",{0.1 * k},{p[0]},{p[1]},{p[2]},"{p[3]}",{p[4]}' for p in c]
+    path = tmp_path / "pc.csv"
+    path.write_text("\n".join(lines) + "\n")
+    rows = list(estimate_velocity_file(path, solver="mlesac_wls_3d"))
+    assert [r["frame"] for r in rows] == [7, 12, 40]
+    assert rows[0]["valid"] and rows[2]["valid"]
+    assert not rows[1]["valid"] and rows[1]["reason"] == "not_finite: 1 of 60 detections have NaN or inf (first: detection 3)"
+    assert rows[1]["n_points"] == 60 and rows[1]["vx_m_s"] is None
+
+
+def test_csv_bad_rows_refused_never_joined(tmp_path):
+    """An empty frame cell used to join the row to another frame; now the file is refused at that line."""
+    path = tmp_path / "pc.csv"
+    path.write_text("frame,t_s,x,y,z,v\n0,0,1,0,0,0.1\n,0,2,0,0,0.2\n1,0.1,1,0,0,0.1\n")
+    with pytest.raises(CaptureError, match="pc.csv: line 3: frame cell empty"):
+        list(estimate_velocity_file(path))
+    path.write_text("frame,t_s,x,y,z,v\n1,0,1,0,0,0.1\n0,0.1,1,0,0,0.1\n")
+    with pytest.raises(CaptureError, match="line 3: frame 0 after frame 1"):
+        list(estimate_velocity_file(path))
+
+
+def test_npz_frame_numbers_from_keys(tmp_path):
+    np.savez(tmp_path / "a.npz", scan_3=np.zeros((0, 4)), scan_10=np.zeros((0, 4)))
+    assert [r["frame"] for r in estimate_velocity_file(tmp_path / "a.npz")] == [3, 10]
+    np.savez(tmp_path / "b.npz", left=np.zeros((0, 4)), right=np.zeros((0, 4)))
+    assert [r["frame"] for r in estimate_velocity_file(tmp_path / "b.npz")] == [0, 1]
+
+
+def test_altitude_streams_a_large_capture(tmp_path):
+    """The first row of a 3 GB capture comes out before the rest of the file is read."""
+    radar = iwr6843_ods()
+    per_frame = 4 * int(np.prod(radar.adc_shape))
+    path = tmp_path / "big.bin"
+    with open(path, "wb") as f:
+        f.truncate((3_000_000_000 // per_frame) * per_frame)
+    rows = estimate_altitude_file(path)
+    first = next(rows)
+    assert first["frame"] == 0 and not first["valid"] and first["reason"].startswith("all_zero")
+    rows.close()

@@ -33,7 +33,7 @@ import numpy as np
 
 from radar_emulator.geometry import check_pose, occluded
 from radar_emulator.materials import Material
-from radar_emulator.scene import CornerReflector, ObjectKind, Scene
+from radar_emulator.scene import CornerReflector, ObjectKind, Scene, SceneError
 
 __all__ = [
     "MAX_SURFACE_SCATTERERS",
@@ -456,8 +456,6 @@ class SceneScatterers:
 
         n_samples = surface_sample_count(scene, self.spacing_m)
         if n_samples > MAX_SURFACE_SCATTERERS:
-            from radar_emulator.scene import SceneError
-
             raise SceneError(
                 f"{scene.source or scene.name}: {n_samples} surface scatterers at a {self.spacing_m:g} m pitch, over "
                 f"the limit of {MAX_SURFACE_SCATTERERS} (MAX_SURFACE_SCATTERERS): smaller surfaces or a coarser spacing_m"

@@ -29,7 +29,6 @@ from harness.logs.captures import CaptureError, read_adc_frames, read_point_clou
 from harness.logs.fieldlog import FIELD_MAP_KEYS, read_field_map
 from harness.logs.reader import FlightLogReader, LogWarning
 from harness.logs.schema import LogError
-from harness.sweeps.spec import _TOP_KEYS as SWEEP_KEYS
 from harness.sweeps.spec import SweepFileError, load_sweep
 from radar_emulator.dca1000 import Dca1000Error, DcaLayout, frames_to_words, open_dca1000, read_dca1000
 from radar_emulator.scatterers import SceneScatterers
@@ -394,7 +393,9 @@ def test_scene_limits_named(tmp_path):
 
 
 TINY_SWEEP = {"mission": "hover", "seeds": [0, 1], "vary": {"mission.hold_s": [1.0, 2.0]}, "deadline_s": 60}
-sweep_keys = st.sampled_from(sorted(SWEEP_KEYS) + ["mission.hold_s", "seed", "unknown"])
+SWEEP_KEYS = ["name", "mission", "backend", "aiding", "px4_path", "scene", "seeds", "fixed", "vary", "runs",
+              "deadline_s", "max_rtf", "flight_log", "images", "figures", "bands"]  # docs/sweeps.md
+sweep_keys = st.sampled_from([*SWEEP_KEYS, "mission.hold_s", "seed", "unknown"])
 
 
 @PROPS

@@ -92,3 +92,19 @@ def test_fly_flies_a_mission_file_from_a_folder_outside_the_repository(tmp_path)
     assert report["mission"] == str(path) and report["mission_params"]["hold_s"] == 1.5
     assert [c["name"] for c in report["checks"]][0] == "autopilot altitude MAE"
     assert report["odometry"]["altitude_mae_m"] <= 0.05
+
+
+def test_a_sweep_takes_a_mission_file_or_plan_relative_to_the_sweep_file(tmp_path):
+    from harness.sweeps.spec import SweepFileError, load_sweep
+
+    _write(tmp_path, USER_MISSION)
+    (tmp_path / "s.yaml").write_text("name: mine\nmission: my_mission.py\naiding: truth\nseeds: [0, 1]\n"
+                                     "vary: {mission.hold_s: [1.0, 2.0]}\n")
+    spec = load_sweep(tmp_path / "s.yaml")
+    assert spec.mission == str((tmp_path / "my_mission.py").resolve()) and len(spec.runs()) == 4
+    plan = REPO / "missions" / "plans" / "lab_lateral.plan"
+    (tmp_path / "p.yaml").write_text(f"name: plan\nmission: {plan}\naiding: truth\nseeds: [0]\n")
+    assert load_sweep(tmp_path / "p.yaml").mission == str(plan)
+    (tmp_path / "bad.yaml").write_text("name: bad\nmission: nope.py\nseeds: [0]\n")
+    with pytest.raises(SweepFileError, match="mission: .*no such mission file"):
+        load_sweep(tmp_path / "bad.yaml")

@@ -281,8 +281,11 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
     mission = data["mission"]
     if not isinstance(mission, str):
         raise err("mission", f"must be a mission name, one of {', '.join(missions.MISSIONS)}; got {_short(mission)}")
+    if mission.endswith((".py", ".plan")):  # a mission file or plan: relative to the sweep file, kept absolute
+        mp = Path(mission).expanduser()
+        mission = str((mp if mp.is_absolute() else src.parent / mp).resolve())
     try:
-        mission_mod = missions.load(str(mission))
+        mission_mod = missions.load(mission)
     except ValueError as exc:
         raise err("mission", str(exc)) from None
     backend = _enum(Backend, data.get("backend", "embedded"), err("backend", ""))

@@ -3,7 +3,6 @@ MAVSDK's own importer and the MAVLink mission protocol in AUTO.MISSION."""
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys

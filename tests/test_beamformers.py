@@ -195,8 +195,8 @@ def test_registry(radar):
         bf = make_beamformer(kind)
         assert isinstance(bf, Beamformer) and bf.kind is kind
     assert isinstance(make_beamformer("das_far_field", angles=AngleGrid(-10, 1, 21)), DelayAndSum)
-    with pytest.raises(BeamformerError, match="unknown beamformer 'mvdr'"):
-        make_beamformer("mvdr")
+    with pytest.raises(BeamformerError, match="unknown beamformer 'music'"):
+        make_beamformer("music")
     with pytest.raises(BeamformerError):
         AngleGrid(-100.0, 1.0, 10)
     with pytest.raises(BeamformerError):

@@ -361,3 +361,47 @@ def bench_imaging(seed: int = 0, *, sensitivity: bool = True, timing_repeats: in
         "speedup_vs_loop>=50": out["speedup_vs_loop"] >= 50.0,
     }
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# sidelobes, tapers and the adaptive beamformers (issue #23)
+
+
+def local_peaks(mag: np.ndarray) -> np.ndarray:
+    """Indices of the local maxima of a cut (strictly above the left neighbour, >= the right)."""
+    m = np.abs(np.asarray(mag, dtype=float))
+    return np.flatnonzero((m[1:-1] > m[:-2]) & (m[1:-1] >= m[2:])) + 1
+
+
+def pair_resolved(angles_deg: np.ndarray, mag: np.ndarray, truth_deg: tuple[float, float], tol_deg: float,
+                  min_dip_db: float = 3.0, max_drop_db: float = 10.0) -> bool:
+    """Two targets are resolved when the cut has a local peak within ``tol_deg`` of each true
+    angle, both within ``max_drop_db`` of the cut's maximum, with a dip of at least ``min_dip_db``
+    below the weaker of the two between them (a Rayleigh-like criterion on the image itself)."""
+    db = 20 * np.log10(np.maximum(np.abs(mag), 1e-30) / np.abs(mag).max())
+    loc = local_peaks(mag)
+    hit = []
+    for t in sorted(truth_deg):
+        c = loc[np.abs(angles_deg[loc] - t) <= tol_deg]
+        if c.size == 0:
+            return False
+        hit.append(int(c[np.argmax(db[c])]))
+    if hit[0] == hit[1]:
+        return False
+    lo = min(db[hit[0]], db[hit[1]])
+    return bool(lo >= -max_drop_db and lo - db[hit[0] : hit[1] + 1].min() >= min_dip_db)
+
+
+def weak_target_found(angles_deg: np.ndarray, mag: np.ndarray, strong_deg: float, weak_deg: float,
+                      weak_db: float, tol_deg: float, level_tol_db: float = 3.0) -> bool:
+    """The weak neighbour is found when the strongest local peak away from the strong target's main
+    lobe (beyond ``|weak - strong| / 2``) lies within ``tol_deg`` of the weak target's angle and
+    within ``level_tol_db`` of its true level relative to the strong one."""
+    m = np.abs(mag)
+    db = 20 * np.log10(np.maximum(m, 1e-30) / m.max())
+    loc = local_peaks(m)
+    loc = loc[np.abs(angles_deg[loc] - strong_deg) > 0.5 * abs(weak_deg - strong_deg)]
+    if loc.size == 0:
+        return False
+    j = int(loc[np.argmax(db[loc])])
+    return bool(abs(angles_deg[j] - weak_deg) <= tol_deg and abs(db[j] - weak_db) <= level_tol_db)

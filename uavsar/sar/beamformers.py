@@ -51,6 +51,7 @@ import scipy.fft
 
 from uavsar.radar_config import RadarConfig
 from uavsar.sar.geometry import SyntheticAperture, wavenumber_two_way_rad_m
+from uavsar.sar.tapers import NO_WEIGHTING, ApertureWeighting, Taper, channel_weights_V, weighted_aperture
 
 
 class BeamformerError(ValueError):
@@ -249,6 +250,8 @@ class BeamformerKind(str, Enum):
 
     DAS_FAR_FIELD = "das_far_field"
     BACKPROJECTION = "backprojection"
+    MVDR = "mvdr"
+    MVDR_ROBUST = "mvdr_robust"
 
 
 @runtime_checkable
@@ -269,14 +272,17 @@ class DelayAndSum:
     angles : azimuth grid (default: the paper's 90 angles).
     window : range taper.
     n_fft : range FFT length (default: the sample count, 90 bins).
+    weighting : element weights (`uavsar.sar.tapers`; default none: every weight 1).
     """
 
     angles: AngleGrid = AngleGrid.paper()
     window: RangeWindow = RangeWindow.HANN
     n_fft: int | None = None
+    weighting: ApertureWeighting = NO_WEIGHTING
     kind: BeamformerKind = BeamformerKind.DAS_FAR_FIELD
 
     def __call__(self, aperture: SyntheticAperture) -> PolarImage:
+        aperture = weighted_aperture(aperture, self.weighting)
         radar = aperture.radar
         kappa = wavenumber_two_way_rad_m(radar)
         th = self.angles.angles_rad
@@ -339,6 +345,7 @@ class Backprojection:
     far_field_min_range_m : nearest range at which each sub-aperture is in its own far field
         (sets the sub-aperture length; see the module docstring).
     window : range taper.
+    weighting : element weights (`uavsar.sar.tapers`; default none: every weight 1).
     """
 
     grid: CartesianGrid = CartesianGrid()
@@ -346,6 +353,7 @@ class Backprojection:
     range_upsample: int = 4
     far_field_min_range_m: float = 1.0
     window: RangeWindow = RangeWindow.HANN
+    weighting: ApertureWeighting = NO_WEIGHTING
     kind: BeamformerKind = BeamformerKind.BACKPROJECTION
 
     def __post_init__(self) -> None:
@@ -380,6 +388,7 @@ class Backprojection:
     def sub_beams(self, aperture: SyntheticAperture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Stage 1: sub-aperture beams ``b_MKR`` (M sub-apertures, K directions, up-sampled ranges),
         their centres ``c_M3`` and the beam directions [rad] (``arcsin`` of `sine_grid`)."""
+        aperture = weighted_aperture(aperture, self.weighting)
         radar = aperture.radar
         kappa = wavenumber_two_way_rad_m(radar)
         F, C, V = aperture.n_frames, aperture.n_loops, aperture.n_virtual
@@ -397,7 +406,13 @@ class Backprojection:
         return b_MKR, c_M3, th
 
     def at_points(self, aperture: SyntheticAperture, p_P3: np.ndarray) -> np.ndarray:
-        """Stage 2: the coherent image at image-frame points ``p_P3`` (..., 3) [m] -> complex64 (...).
+        """Stage 2: the coherent image at image-frame points ``p_P3`` (..., 3) [m] -> complex64 (...),
+        the sum over sub-apertures of `sub_aperture_contributions`."""
+        return self.sub_aperture_contributions(aperture, p_P3).sum(axis=0)
+
+    def sub_aperture_contributions(self, aperture: SyntheticAperture, p_P3: np.ndarray) -> np.ndarray:
+        """Each sub-aperture's part of the image at image-frame points ``p_P3`` (..., 3) [m] ->
+        complex64 (M, ...); `at_points` is their sum.
 
         Pixel ``p`` seen from sub-aperture centre :math:`\\mathbf c_m`: range :math:`R = |\\mathbf p - \\mathbf c_m|`
         (nearest up-sampled bin), direction sine :math:`dy / \\sqrt{dx^2 + dy^2}` (linear between the
@@ -453,7 +468,7 @@ class Backprojection:
         v += g[..., 0]
         R *= -kappa
         v *= cexp(R)
-        return v.sum(axis=0).reshape(shape)
+        return v.reshape((M, *shape))
 
     def __call__(self, aperture: SyntheticAperture) -> CartesianImage:
         idx = self._grid_in_range(aperture.radar.chirp.max_range_m)
@@ -462,15 +477,217 @@ class Backprojection:
         return CartesianImage(flat.reshape(self.grid.shape), self.grid)
 
 
+# ----------------------------------------------------------------------------------------------
+# adaptive beamforming (MVDR / Capon) on the synthetic array
+
+
+def _solve_rcb_lambda(z2_XP: np.ndarray, gam_XP: np.ndarray, eps: float, n_iter: int = 60) -> np.ndarray:
+    """Lagrange multiplier of the robust Capon beamformer for every pixel, by bisection in log lambda.
+
+    Solves :math:`g(\\lambda) = \\sum_m |z_m|^2 / (1 + \\lambda\\gamma_m)^2 = \\epsilon` (monotone decreasing)
+    between Li, Stoica & Wang's bounds (2003, eq. 33),
+    :math:`(\\|\\bar a\\| - \\sqrt\\epsilon) / (\\gamma_{max}\\sqrt\\epsilon) \\le \\lambda \\le
+    (\\|\\bar a\\| - \\sqrt\\epsilon) / (\\gamma_{min}\\sqrt\\epsilon)`; 60 halvings of the log interval, all
+    pixels at once.
+    """
+    na = np.sqrt(z2_XP.sum(axis=-1))
+    se = np.sqrt(eps)
+    lo = np.log((na - se) / (gam_XP.max(axis=-1) * se))
+    hi = np.log((na - se) / (gam_XP.min(axis=-1) * se))
+    for _ in range(n_iter):  # bisection steps, vectorised over pixels
+        mid = 0.5 * (lo + hi)
+        g = (z2_XP / (1.0 + np.exp(mid)[..., None] * gam_XP) ** 2).sum(axis=-1)
+        big = g > eps  # lambda too small
+        lo = np.where(big, mid, lo)
+        hi = np.where(big, hi, mid)
+    return np.exp(0.5 * (lo + hi))
+
+
+@dataclass(frozen=True)
+class Capon:
+    """MVDR (Capon) beamformer on the synthetic array, frames as sub-arrays, spatially smoothed.
+
+    Each frame ``f`` of the window is a sub-aperture (30 mm at 0.3 m/s, in its own far field beyond
+    ~1 m); its contribution to pixel :math:`\\mathbf p` is the exact near-field backprojection over
+    its elements (`Backprojection.sub_aperture_contributions`),
+
+    .. math:: g_f(\\mathbf p) = \\frac1N \\sum_{i \\in f} y_i(|\\mathbf p - \\mathbf q_i|)\\, e^{-j\\kappa |\\mathbf p - \\mathbf q_i|},
+              \\qquad I_{DAS}(\\mathbf p) = \\sum_f g_f(\\mathbf p) .
+
+    In this pixel-focused domain a target at :math:`\\mathbf p` has the steering vector
+    :math:`\\mathbf 1` (all frames in phase, near field included), and one at a neighbouring
+    :math:`\\mathbf p'` the progression :math:`e^{-j\\kappa(\\mathbf u' - \\mathbf u)\\cdot\\mathbf c_f}`,
+    linear in ``f`` for frames one period apart (constant velocity): the frame array is uniform, so
+    it can be **spatially smoothed**.
+
+    The covariance of a pixel: one range bin gives one snapshot, and two targets at one range
+    are *coherent* (their snapshots over neighbouring range bins are proportional), which makes
+    plain MVDR cancel them. Hence sub-arrays of ``P = subarray_frames`` consecutive frames
+    (``F - P + 1`` shifts), forward-backward averaging, and the ``+- range_snapshots`` neighbouring
+    native range bins (noise averaging):
+
+    .. math:: \\hat R = \\frac{1}{2 S} \\sum_{s, r'} \\left(\\mathbf g_s \\mathbf g_s^H + J \\mathbf g_s^* \\mathbf g_s^T J\\right)
+              + \\delta I, \\qquad \\delta = \\ell\\, \\mathrm{tr}(\\hat R)/P ,
+
+    full rank with ``S = (F - P + 1)(2 n_r + 1)`` snapshots. Weights and image (Capon 1969):
+
+    .. math:: \\mathbf w = \\frac{\\hat R^{-1} \\mathbf 1}{\\mathbf 1^H \\hat R^{-1} \\mathbf 1}, \\qquad
+              I(\\mathbf p) = F \\cdot \\frac{1}{F - P + 1} \\sum_s \\mathbf w^H \\mathbf g_s(\\mathbf p) ,
+
+    the factor ``F`` putting it on the DAS scale (a unit target has a unit peak in both). The
+    sub-array is ``P/F`` of the aperture (4/5: 120 mm), traded for the smoothing. Cost: a
+    backprojection gather per frame and snapshot row, plus one P x P solve per pixel.
+
+    Parameters
+    ----------
+    angles : azimuth grid of the output.
+    n_range : output range samples over the unambiguous range (None: the native bins).
+    subarray_frames : P, frames per sub-array (2 <= P <= F; F - P + 1 >= 2 so that two coherent
+        targets are decorrelated).
+    range_snapshots : neighbouring native range bins on either side used as snapshots.
+    forward_backward : forward-backward averaging (doubles the snapshots; valid for the uniform
+        frame array's conjugate-symmetric steering).
+    loading : diagonal loading :math:`\\ell` relative to the mean eigenvalue (1e-2: -20 dB).
+    weighting : element weights applied first (`uavsar.sar.tapers`).
+    range_upsample : range up-sampling of the sub-aperture beams (as `Backprojection`).
+    """
+
+    angles: AngleGrid = AngleGrid(-60.0, 0.25, 481)
+    n_range: int | None = None
+    subarray_frames: int = 4
+    range_snapshots: int = 1
+    forward_backward: bool = True
+    loading: float = 1e-2
+    weighting: ApertureWeighting = NO_WEIGHTING
+    range_upsample: int = 8
+    kind: BeamformerKind = BeamformerKind.MVDR
+
+    def __post_init__(self) -> None:
+        if self.subarray_frames < 2 or self.range_snapshots < 0 or not self.loading > 0 or self.range_upsample < 1:
+            raise BeamformerError(f"bad MVDR parameters {self}")
+        if self.n_range is not None and self.n_range < 2:
+            raise BeamformerError(f"n_range must be >= 2, got {self.n_range}")
+
+    def _check(self, aperture: SyntheticAperture) -> None:
+        F = aperture.n_frames
+        if not 2 <= F - self.subarray_frames + 1:
+            raise BeamformerError(
+                f"MVDR needs >= 2 sub-arrays: {self.subarray_frames}-frame sub-arrays in a {F}-frame window give "
+                f"{F - self.subarray_frames + 1}"
+            )
+
+    def frame_contributions(self, aperture: SyntheticAperture, p_P3: np.ndarray) -> np.ndarray:
+        """:math:`g_f(\\mathbf p)` (F, ...) complex64 at image-frame points ``p_P3`` (..., 3)."""
+        bp = Backprojection(range_upsample=self.range_upsample, weighting=self.weighting)
+        g = bp.sub_aperture_contributions(aperture, p_P3)
+        F = aperture.n_frames
+        return g.reshape(F, g.shape[0] // F, *g.shape[1:]).sum(axis=1)
+
+    def _weights(self, R_XPP: np.ndarray) -> np.ndarray:
+        """MVDR weights (X, P) for covariances (X, P, P), steering vector 1."""
+        ones = np.ones((*R_XPP.shape[:-1], 1), dtype=R_XPP.dtype)
+        Ri1 = np.linalg.solve(R_XPP, ones)[..., 0]
+        return Ri1 / np.maximum(Ri1.sum(axis=-1, keepdims=True).real, 1e-300)
+
+    def image(self, aperture: SyntheticAperture, range_m: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
+        """The complex MVDR image (J ranges, K angles) at ranges ``range_m`` and angles ``angles_rad``
+        (image frame, azimuth plane z = 0)."""
+        self._check(aperture)
+        radar = aperture.radar
+        F, P = aperture.n_frames, self.subarray_frames
+        n = self.range_snapshots
+        dr = radar.chirp.max_range_m / radar.chirp.n_samples
+        rr = np.asarray(range_m, dtype=float)[None, :] + dr * np.arange(-n, n + 1)[:, None]  # (2n+1, J)
+        th = np.asarray(angles_rad, dtype=float)
+        pts = np.stack(
+            [rr[..., None] * np.cos(th), rr[..., None] * np.sin(th), np.zeros(rr.shape + th.shape)], axis=-1
+        )
+        g = self.frame_contributions(aperture, pts).astype(np.complex128)  # (F, 2n+1, J, K)
+        S = F - P + 1
+        X = np.lib.stride_tricks.sliding_window_view(g, P, axis=0)  # (S, 2n+1, J, K, P)
+        Xs = np.moveaxis(X, (0, 1), (-2, -1)).reshape(*X.shape[2:4], P, S * (2 * n + 1))  # (J, K, P, snaps)
+        R = Xs @ np.conj(np.swapaxes(Xs, -1, -2)) / Xs.shape[-1]
+        if self.forward_backward:
+            R = 0.5 * (R + np.conj(R[..., ::-1, ::-1]))
+        tr = np.trace(R, axis1=-2, axis2=-1).real / P
+        R = R + (self.loading * tr + 1e-30)[..., None, None] * np.eye(P)
+        w = self._weights(R)  # (J, K, P)
+        centre = X[:, n]  # (S, J, K, P): the pixel's own range row
+        y = np.einsum("jkp,sjkp->jk", np.conj(w), centre) * (F / S)
+        return y.astype(np.complex64)
+
+    def __call__(self, aperture: SyntheticAperture) -> PolarImage:
+        r = range_axis_m(aperture.radar, self.n_range or aperture.radar.chirp.n_samples)
+        th = self.angles.angles_rad
+        return PolarImage(self.image(aperture, r, th), r, th)
+
+
+@dataclass(frozen=True)
+class RobustCapon(Capon):
+    """Robust Capon beamformer (Li, Stoica & Wang, IEEE TSP 51(7), 2003): MVDR with a spherical
+    uncertainty set on the steering vector, on the same smoothed covariance as `Capon`.
+
+    Plain MVDR treats a target slightly off its assumed steering vector (between grid angles, a
+    residual odometry phase error of a frame, the range look-up) as interference and suppresses it
+    (signal self-nulling). The robust beamformer finds the steering vector within
+    :math:`\\|\\mathbf a - \\mathbf 1\\|^2 \\le \\epsilon` that maximises the output power,
+
+    .. math:: \\hat{\\mathbf a} = \\mathbf 1 - (I + \\lambda \\hat R)^{-1} \\mathbf 1, \\qquad
+              \\sum_m \\frac{|z_m|^2}{(1 + \\lambda\\gamma_m)^2} = \\epsilon, \\quad
+              \\mathbf z = U^H \\mathbf 1, \\ \\hat R = U \\Gamma U^H ,
+
+    (a diagonal loading :math:`1/\\lambda` chosen per pixel from the data), then the Capon weights on
+    :math:`\\hat{\\mathbf a}` rescaled to :math:`\\|\\hat{\\mathbf a}\\|^2 = P` (their eq. 36):
+    :math:`\\mathbf w = \\frac{\\|\\hat{\\mathbf a}\\|}{\\sqrt P} \\frac{\\hat R^{-1}\\hat{\\mathbf a}}{\\hat{\\mathbf a}^H\\hat R^{-1}\\hat{\\mathbf a}}`.
+    The set's size comes from a per-frame phase error of standard deviation ``steering_phase_sigma_rad``:
+    :math:`E\\|e^{j\\phi} - 1\\|^2 = 2P(1 - e^{-\\sigma^2/2})`.
+
+    Parameters
+    ----------
+    steering_phase_sigma_rad : assumed per-frame steering phase error (0.3 rad: 0.1 mm of frame
+        position, a tenth of the autofocus' residual at 5 mm/s odometry noise is far less).
+    (others as `Capon`; ``loading`` here only keeps :math:`\\hat R` invertible.)
+    """
+
+    steering_phase_sigma_rad: float = 0.3
+    loading: float = 1e-6
+    kind: BeamformerKind = BeamformerKind.MVDR_ROBUST
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 < self.steering_phase_sigma_rad < 1.0:
+            raise BeamformerError(f"steering_phase_sigma_rad must be in (0, 1) rad, got {self.steering_phase_sigma_rad}")
+
+    @property
+    def epsilon(self) -> float:
+        """:math:`\\epsilon = 2P(1 - e^{-\\sigma^2/2})` (< P: the set excludes a = 0)."""
+        return 2.0 * self.subarray_frames * (1.0 - np.exp(-0.5 * self.steering_phase_sigma_rad**2))
+
+    def _weights(self, R_XPP: np.ndarray) -> np.ndarray:
+        P = R_XPP.shape[-1]
+        gam, U = np.linalg.eigh(R_XPP)
+        gam = np.maximum(gam, 1e-12 * gam[..., -1:])
+        z = np.conj(U).sum(axis=-2)  # U^H 1
+        z2 = z.real**2 + z.imag**2
+        lam = _solve_rcb_lambda(z2, gam, self.epsilon)[..., None]
+        f = lam / (1.0 + lam * gam)  # R^-1 a_hat = U (f z)
+        den = (z2 * f * f * gam).sum(axis=-1, keepdims=True)  # a_hat^H R^-1 a_hat
+        norm_a = np.sqrt((z2 * (f * gam) ** 2).sum(axis=-1, keepdims=True))
+        w = (U @ (f * z / den)[..., None])[..., 0]
+        return w * (norm_a / np.sqrt(P))
+
+
 BEAMFORMERS: dict[BeamformerKind, type] = {
     BeamformerKind.DAS_FAR_FIELD: DelayAndSum,
     BeamformerKind.BACKPROJECTION: Backprojection,
+    BeamformerKind.MVDR: Capon,
+    BeamformerKind.MVDR_ROBUST: RobustCapon,
 }
 """The registry: kind -> configurable beamformer class (frozen dataclass, callable on an aperture)."""
 
 
 def make_beamformer(kind: BeamformerKind | str, **params) -> Beamformer:
-    """A beamformer by kind (``"das_far_field"`` or ``"backprojection"``) with its parameters."""
+    """A beamformer by kind (``"das_far_field"``, ``"backprojection"``, ``"mvdr"``, ``"mvdr_robust"``) with its parameters."""
     try:
         key = BeamformerKind(getattr(kind, "value", kind))
     except ValueError:
@@ -483,13 +700,15 @@ def physical_array_image(
     adc_CVS: np.ndarray,
     angles: AngleGrid = AngleGrid.paper(),
     window: RangeWindow = RangeWindow.HANN,
+    channel_taper: Taper = Taper.RECT,
 ) -> PolarImage:
     """The physical array's range-angle image of one frame (the paper's left panel of Fig. 10).
 
     Delay-and-sum over the V virtual channels of each chirp (static phase centres
     :math:`(\\mathbf p_{tx} + \\mathbf p_{rx})/2` about their centroid), then power averaged over the
     C chirps (non-coherent, so platform motion during the frame does not matter). Returns the
-    magnitude :math:`\\sqrt{\\overline{|I|^2}}` (real).
+    magnitude :math:`\\sqrt{\\overline{|I|^2}}` (real). ``channel_taper`` weights the V channels
+    (`uavsar.sar.tapers`; normalised to mean 1, so a unit target keeps a unit peak).
     """
     x = np.asarray(adc_CVS)
     C, V, S = radar.adc_shape
@@ -499,6 +718,9 @@ def physical_array_image(
     q_V3 = 0.5 * (arr.tx_pos_m[:, None, :] + arr.rx_pos_m[None, :, :]).reshape(-1, 3)
     q_V3 = q_V3 - q_V3.mean(axis=0)
     E_KV = steering_KN(q_V3, angles.angles_rad, wavenumber_two_way_rad_m(radar)) * np.float32(1.0 / V)
+    if Taper(getattr(channel_taper, "value", channel_taper)) is not Taper.RECT:
+        c_V = channel_weights_V(q_V3, ApertureWeighting(channels=channel_taper, equalise_density=False))
+        E_KV = E_KV * (c_V / c_V.mean()).astype(np.float32)[None, :]
     b_KCS = np.einsum("kv,cvs->kcs", E_KV, x.astype(np.complex64, copy=False), optimize=True)
     y_KCR = range_compress(b_KCS, radar, window=window)
     mag_KR = np.sqrt(np.mean(np.abs(y_KCR) ** 2, axis=1))

@@ -158,3 +158,20 @@ def test_refined_aperture_matches_a_full_rebuild(points):
     rot = np.repeat(np.exp(1j * phi), ap.n_loops * ap.n_virtual)[:, None]
     np.testing.assert_allclose(got.x_NS, full.x_NS * rot, atol=1e-6 * np.abs(full.x_NS).max())
     assert refined_aperture(ap, v1).x_NS is ap.x_NS  # no phases: the samples are shared, not copied
+
+
+def test_autofocus_keeps_close_pairs_apart():
+    """Issue #23: pairs 2 and 4 deg apart at 3 m (3 and 6 synthetic beams) and a lone boresight
+    target, 5 mm/s odometry noise + 2 % bias, 3 draws. The autofocus must not merge pairs: at least
+    as many resolved as with the raw odometry and at most one fewer than with the true velocity
+    (measured at seed 0 over 6 draws: true 12/12, raw 10/12, autofocus 11/12; before the grouped cuts
+    the issue measured 3/6 against 4/6 raw); the lone target's azimuth error median <= 0.2 deg."""
+    from harness.bench.autofocus import bench_pairs, pairs_window
+
+    ss = np.random.SeedSequence(0).spawn(2)
+    win, tg = pairs_window(RADAR, np.random.default_rng(ss[0]))
+    out = bench_pairs(win, tg, np.random.default_rng(ss[1]), 0.005, 3, AutofocusKind.SHARPNESS_DOPPLER)
+    assert out["resolved_true_velocity"] == out["n_pairs"] == 6
+    assert out["resolved_autofocus"] >= out["resolved_raw"]
+    assert out["resolved_autofocus"] >= out["resolved_true_velocity"] - 1
+    assert out["single_azimuth_error_deg_autofocus"]["median"] <= 0.2 < out["single_azimuth_error_deg_raw"]["median"]

@@ -160,6 +160,11 @@ class AutofocusConfig:
     max_phys_syn_deg : in the Doppler-azimuth fit, scatterers whose physical and synthetic angles
         differ by more than this are outliers (a mover, a sidelobe, two returns in one beam).
     max_iter : BFGS iterations per start.
+    group_half_width_deg : each detection is looked at on the odometry's coherent image over
+        +- this angle; all its peaks within ``group_db`` of the strongest share one cut, spanning
+        them plus ``cut_half_width_deg`` either side (a pair is focused as a pair, never pulled into
+        the middle of a cut that ends on its members).
+    group_db : peaks this far below a group's strongest still belong to it [dB].
     """
 
     odometry: OdometryUncertainty = field(default_factory=OdometryUncertainty)
@@ -177,6 +182,8 @@ class AutofocusConfig:
     max_dynamic_range_db: float = 25.0
     max_phys_syn_deg: float = 2.0
     max_iter: int = 40
+    group_half_width_deg: float = 3.0
+    group_db: float = 10.0
 
     def __post_init__(self) -> None:
         if not self.n_sigma > 0 or self.max_scatterers < 1 or self.loops_per_block < 1 or self.range_upsample < 1:
@@ -185,6 +192,8 @@ class AutofocusConfig:
             raise AutofocusError(f"bad cut/detection grid in {self}")
         if self.prior_weight < 0 or self.max_iter < 1 or not np.isfinite(self.min_peak_db):
             raise AutofocusError(f"bad prior/iterations/threshold in {self}")
+        if not (0 < self.group_half_width_deg <= 10 and self.group_db > 0):
+            raise AutofocusError(f"bad grouping (group_half_width_deg, group_db) in {self}")
 
 
 @dataclass(frozen=True)
@@ -501,15 +510,53 @@ class _Problem:
         return -np.log(S) + prior, grad
 
 
-def _cut_points(sc: StrongScatterers, config: AutofocusConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _arc_points(range_m: float, angles_rad: np.ndarray) -> np.ndarray:
+    return np.stack([range_m * np.cos(angles_rad), range_m * np.sin(angles_rad), np.zeros_like(angles_rad)], axis=-1)
+
+
+def _peaks_within(mag: np.ndarray, drop_db: float) -> np.ndarray:
+    """Local maxima of a cut (ends excluded) within ``drop_db`` of its maximum."""
+    loc = np.flatnonzero((mag[1:-1] > mag[:-2]) & (mag[1:-1] >= mag[2:])) + 1
+    return loc[mag[loc] >= mag.max() * 10 ** (-drop_db / 20)]
+
+
+def cut_spans(aperture: SyntheticAperture, y_NR: np.ndarray, sc: StrongScatterers, config: AutofocusConfig) -> np.ndarray:
+    """Angular span (K, 2) [rad] of the cut through each detection, from the odometry's coherent image.
+
+    The detection map (frame beams, 3 deg wide) sees a pair of targets 2-4 deg apart as one blob
+    between them. The coherent image of the odometry's geometry (5 mm/s errors blur it by a
+    fraction of a degree, not by degrees) is evaluated over ``+- group_half_width_deg`` (0.1 deg
+    steps); the cut spans all its peaks within ``group_db`` of the strongest, plus
+    ``cut_half_width_deg`` either side. A fixed cut centred between the members ended on them: the
+    sharpness could then grow by pulling both into the cut's middle (issue #23: autofocus resolved
+    fewer pairs than the raw odometry). Now every member sits a half-width inside its cut.
+    """
+    hw = np.deg2rad(config.cut_half_width_deg)
+    off = np.deg2rad(np.arange(-config.group_half_width_deg, config.group_half_width_deg + 1e-9, 0.1))
+    a_KA = sc.angle_rad[:, None] + off[None, :]
+    pts = np.concatenate([_arc_points(r, a) for r, a in zip(sc.range_m, a_KA)])  # a handful of arcs
+    Z, _ = pixel_contributions(aperture, y_NR, pts, config.loops_per_block)
+    mag_KA = np.abs(Z.sum(axis=1)).reshape(a_KA.shape)
+    out = np.empty((sc.range_m.size, 2))
+    for k in range(sc.range_m.size):  # a handful of detections
+        pk = _peaks_within(mag_KA[k], config.group_db)
+        ang = a_KA[k, pk] if pk.size else sc.angle_rad[k : k + 1]
+        out[k] = ang.min() - hw, ang.max() + hw
+    return out
+
+
+def _cut_points(sc: StrongScatterers, config: AutofocusConfig, spans_K2: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixels (P, 3) of the angular cuts through every scatterer (image plane z = 0), their cut
-    index (P,) and angle offset from the detection (P,) [rad]."""
-    off = np.deg2rad(np.arange(-config.cut_half_width_deg, config.cut_half_width_deg + 1e-9, config.cut_step_deg))
-    a = sc.angle_rad[:, None] + off[None, :]
-    r = np.broadcast_to(sc.range_m[:, None], a.shape)
-    p = np.stack([r * np.cos(a), r * np.sin(a), np.zeros_like(a)], axis=-1).reshape(-1, 3)
-    cut = np.repeat(np.arange(sc.range_m.size), off.size)
-    return p, cut, np.tile(off, sc.range_m.size)
+    index (P,) and angle (P,) [rad]; cut k spans ``spans_K2[k]`` (default: +- the half width)."""
+    if spans_K2 is None:
+        hw = np.deg2rad(config.cut_half_width_deg)
+        spans_K2 = np.stack([sc.angle_rad - hw, sc.angle_rad + hw], axis=1)
+    step = np.deg2rad(config.cut_step_deg)
+    angs = [np.arange(lo, hi + 1e-9, step) for lo, hi in spans_K2]
+    p = np.concatenate([_arc_points(r, a) for r, a in zip(sc.range_m, angs)])
+    cut = np.repeat(np.arange(sc.range_m.size), [a.size for a in angs])
+    return p, cut, np.concatenate(angs)
 
 
 def physical_array_angles(aperture: SyntheticAperture, y_NR: np.ndarray, sc: StrongScatterers, config: AutofocusConfig) -> np.ndarray:
@@ -578,7 +625,8 @@ def doppler_mean_velocity_error(
     psi = np.arctan2(v[1], v[0])  # direction of motion, pi/2 for pure +y
     rel_syn = theta_syn_K - psi + np.pi / 2
     rel_phys = th_phys - psi + np.pi / 2
-    good = np.isfinite(rel_phys) & (np.abs(th_phys - theta_syn_K) <= np.deg2rad(config.max_phys_syn_deg))
+    with np.errstate(invalid="ignore"):
+        good = np.isfinite(rel_phys) & np.isfinite(rel_syn) & (np.abs(th_phys - theta_syn_K) <= np.deg2rad(config.max_phys_syn_deg))
     if not np.any(good):
         return np.full(3, np.nan)
     rel_syn, rel_phys = rel_syn[good], rel_phys[good]
@@ -652,7 +700,8 @@ def autofocus(
                       f"no scatterer {config.min_peak_db:.0f} dB above the median of its range "
                       f"(beyond {config.min_range_m} m): velocity left at the odometry's")
     sc_RA = np.stack([sc.range_m, sc.angle_rad], axis=1)
-    p_P3, cut_P, _ = _cut_points(sc, config)
+    spans = cut_spans(aperture, y_NR, sc, config)
+    p_P3, cut_P, ang_P = _cut_points(sc, config, spans)
     Z, t_B = pixel_contributions(aperture, y_NR, p_P3, config.loops_per_block)
     I0 = Z.sum(axis=1)
     # normalise each cut by its coherent upper bound sum_p (sum_b |Z_pb|)^2, which no geometry
@@ -701,9 +750,14 @@ def autofocus(
     if kind is AutofocusKind.SHARPNESS_DOPPLER:
         # synthetic angles of the scatterers after the sharpness stage (peak of each focused cut)
         I1, _ = prob.image(best.x, np.zeros(2))
-        mag = np.abs(I1).reshape(sc.range_m.size, -1)
-        offs = np.deg2rad(np.arange(-config.cut_half_width_deg, config.cut_half_width_deg + 1e-9, config.cut_step_deg))
-        theta_syn = sc.angle_rad + offs[np.argmax(mag, axis=1)]
+        mag = np.abs(I1)
+        theta_syn = np.full(sc.range_m.size, np.nan)
+        for k in range(sc.range_m.size):  # a handful of cuts
+            mk, ak = mag[cut_P == k], ang_P[cut_P == k]
+            pk = _peaks_within(mk, config.group_db)
+            # two targets in the physical array's 13 deg beam bias its angle: only a lone peak votes
+            if pk.size <= 1 or np.ptp(ak[pk]) < np.deg2rad(1.0):
+                theta_syn[k] = ak[int(np.argmax(mk))]
         dop = doppler_mean_velocity_error(aperture, y_NR, sc, theta_syn, config)
         if np.all(np.isfinite(dop)):
             dv_mean = dop

@@ -6,15 +6,12 @@ import numpy as np
 import pytest
 
 from harness.bench.imaging import emulate_window, measure_backprojection, target_at
-from radar_emulator.adc import IDEAL, Impairments, PointScatterers
+from radar_emulator.adc import IDEAL, ConstantVelocityPose, Impairments, PointScatterers
 from radar_emulator.emulator import RadarEmulator
 from radar_emulator.scatterers import SceneScatterers
 from radar_emulator.scene import Floor, Scene
-from radar_emulator.adc import ConstantVelocityPose
 from uavsar.radar_config import iwr1843
-from uavsar.sar import (
-    AutofocusConfig, AutofocusKind, AutofocusRefusal, OdometryUncertainty, build_aperture, form_image,
-)
+from uavsar.sar import AutofocusConfig, AutofocusKind, AutofocusRefusal, OdometryUncertainty, build_aperture, form_image
 from uavsar.sar.autofocus import AutofocusError, autofocus
 from uavsar.sar.beamformers import BeamformerKind, CartesianImage
 

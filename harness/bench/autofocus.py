@@ -190,7 +190,7 @@ def bench_scene(
             rows.append({"shift_raw": sh_r, "shift_af": sh_a, "hp_raw": hp_r, "hp_af": hp_a, "gain": res.sharpness_gain,
                          "refused": res.refused, "reason": None if res.reason is None else res.reason.value,
                          "dvx_err": float(res.dv_window_R_m_s[0] - dv_true[0])})
-        col = lambda k: [r[k] for r in rows]  # noqa: E731
+        col = lambda k: [r[k] for r in rows]
         reasons: dict = {}
         for r in rows:
             if r["reason"]:

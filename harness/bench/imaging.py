@@ -342,10 +342,10 @@ def bench_near_field(radar: RadarConfig, rng: np.random.Generator, ranges_m=(1.5
     return out
 
 
-def bench_imaging(seed: int = 0, *, sensitivity: bool = True, timing_repeats: int = 15) -> dict:
+def bench_imaging(seed: int = 0, *, sensitivity: bool = True, timing_repeats: int = 15, adaptive: bool = True) -> dict:
     """The imaging benchmark as one JSON-able dict (see the module docstring and docs/sar.md)."""
     radar = iwr1843()
-    ss = np.random.SeedSequence(seed).spawn(4)
+    ss = np.random.SeedSequence(seed).spawn(6)
     rngs = [np.random.default_rng(s) for s in ss]
     out: dict = {"radar": radar.name, "seed": seed}
     out.update(bench_beamwidth(radar, rngs[0]))
@@ -353,13 +353,25 @@ def bench_imaging(seed: int = 0, *, sensitivity: bool = True, timing_repeats: in
     out["near_field"] = bench_near_field(radar, rngs[2])
     if sensitivity:
         out["sensitivity"] = bench_sensitivity(radar, rngs[3])
+    out["sidelobes"] = bench_sidelobes(radar, rngs[4])
+    out["psl_db_untapered"] = out["sidelobes"]["synthetic"]["none"]["psl_db"]
+    out["psl_db_taylor"] = out["sidelobes"]["synthetic"]["taylor"]["psl_db"]
+    if adaptive:
+        out["adaptive"] = bench_adaptive(radar, seed, repeats=max(1, min(timing_repeats, 5)))
     out["targets_met"] = {
         "hpbw_deg_synthetic<=1.5": out["hpbw_deg_synthetic"] <= 1.5,
         "hpbw_ratio>=9": out["hpbw_ratio"] >= 9.0,
         "image_ms_das<=20": out["image_ms_das"] <= 20.0,
         "image_ms_backprojection<=20": out["image_ms_backprojection"] <= 20.0,
         "speedup_vs_loop>=50": out["speedup_vs_loop"] >= 50.0,
+        "psl_db_taylor<-25": out["psl_db_taylor"] < -25.0,
     }
+    if adaptive:
+        ad = out["adaptive"]
+        out["targets_met"]["mvdr resolves the 0.5 deg pair where DAS does not"] = (
+            ad["pair_0p5deg_resolved_of_8"]["mvdr"] > ad["pair_0p5deg_resolved_of_8"]["das"])
+        out["targets_met"]["mvdr finds the 20 dB weaker neighbour where DAS does not"] = (
+            ad["weak_20db_found_of_4"]["mvdr"] > ad["weak_20db_found_of_4"]["das"])
     return out
 
 
@@ -405,3 +417,99 @@ def weak_target_found(angles_deg: np.ndarray, mag: np.ndarray, strong_deg: float
         return False
     j = int(loc[np.argmax(db[loc])])
     return bool(abs(angles_deg[j] - weak_deg) <= tol_deg and abs(db[j] - weak_db) <= level_tol_db)
+
+
+def bench_sidelobes(radar: RadarConfig, rng: np.random.Generator, range_m: float = 10.0) -> dict:
+    """Peak sidelobe level and -3 dB width of the synthetic beam (far-field DAS, boresight target,
+    cut +- 8 deg at 0.01 deg: the 5-frame lobes near 1.1 deg and the frame-gap lobes at 3.7 deg
+    included) for each aperture weighting; the physical array's with and without a channel taper."""
+    from uavsar.sar.tapers import NO_WEIGHTING, ApertureWeighting, Taper, element_weights_N, taper_efficiency
+
+    tgt = target_at(radar, range_m, 0.0)
+    win = emulate_window(radar, tgt, rng)
+    ap = build_aperture(radar, win.frames, win.t0_s, win.v_true_FR_m_s)
+    grid = AngleGrid.around(0.037, 8.0, 0.01)
+    rows = {}
+    cases = {
+        "none": NO_WEIGHTING,
+        "hamming_as_sampled": ApertureWeighting(Taper.HAMMING, equalise_density=False),
+        "taylor_as_sampled": ApertureWeighting(Taper.TAYLOR, equalise_density=False),
+        "hamming": ApertureWeighting(Taper.HAMMING),
+        "taylor": ApertureWeighting(Taper.TAYLOR),
+        "taylor_and_hamming_channels": ApertureWeighting(Taper.TAYLOR, Taper.HAMMING),
+    }
+    for name, wt in cases.items():
+        m = np.abs(DelayAndSum(angles=grid, n_fft=8 * radar.chirp.n_samples, weighting=wt)(ap).img_RA)
+        cut = m[int(np.argmax(m.max(axis=1)))]
+        eff = 1.0 if wt.is_identity else taper_efficiency(element_weights_N(ap, wt))
+        rows[name] = {"psl_db": pslr_db(cut), "hpbw_deg": hpbw_deg(cut, grid.angles_deg), "snr_loss_db": float(-10 * np.log10(eff))}
+    for row in rows.values():
+        row["hpbw_ratio_vs_none"] = row["hpbw_deg"] / rows["none"]["hpbw_deg"]
+    g = AngleGrid.around(0.0, 60.0, 0.05)
+    phys = {}
+    for t in (Taper.RECT, Taper.HAMMING, Taper.TAYLOR):
+        img = np.abs(physical_array_image(radar, win.frames[2], g, channel_taper=t).img_RA)
+        cut = img[int(np.argmax(img.max(axis=1)))]
+        phys[t.value] = {"psl_db": pslr_db(cut), "hpbw_deg": hpbw_deg(cut, g.angles_deg)}
+    return {"synthetic": rows, "physical": phys, "target_range_m": range_m, "cut_half_width_deg": 8.0}
+
+
+def bench_adaptive(radar: RadarConfig, seed: int = 0, repeats: int = 5) -> dict:
+    """MVDR and robust Capon against DAS (backprojection, focused) on point targets at 8 m:
+
+    - a pair 0.5 deg apart (10 and 10.5 deg) at 8 relative phases: resolved counts;
+    - a target 20 dB weaker 1.1 deg beside a strong one, 4 relative phases: found counts;
+    - cost: the 90 x 481 range-angle image (-60..60 deg at 0.25 deg), one thread, best of
+      ``repeats``, MVDR against far-field DAS and backprojection on the same grid, measured side by side.
+    """
+    from radar_emulator.adc import Impairments as _Imp
+    from uavsar.sar.beamformers import Capon, RobustCapon
+    from uavsar.sar.geometry import wavenumber_two_way_rad_m
+
+    kappa = wavenumber_two_way_rad_m(radar)
+    bp = Backprojection(range_upsample=8)
+    rng = np.random.default_rng(seed)
+
+    def ap_of(tg, amp=None):
+        win = emulate_window(radar, np.array(tg), rng, amp=amp, impairments=_Imp())
+        return build_aperture(radar, win.frames, win.t0_s, win.v_true_FR_m_s)
+
+    def cut(ap, r, grid):
+        a = grid.angles_rad
+        return np.abs(bp.at_points(ap, np.stack([r * np.cos(a), r * np.sin(a), 0 * a], -1)))
+
+    bfs = {"mvdr": Capon(), "mvdr_robust": RobustCapon()}
+    pair = {"das": 0, "mvdr": 0, "mvdr_robust": 0}
+    g = AngleGrid.around(10.25 + 0.0037, 2.0, 0.02)
+    for ph in np.arange(8) * np.pi / 4:
+        ap = ap_of([target_at(radar, 8.0, 10.0), target_at(radar, 8.0 + ph / kappa, 10.5)])
+        pair["das"] += pair_resolved(g.angles_deg, cut(ap, 8.0, g), (10.0, 10.5), 0.1)
+        for k, bf in bfs.items():
+            pair[k] += pair_resolved(g.angles_deg, np.abs(bf.image(ap, np.array([8.0]), g.angles_rad))[0], (10.0, 10.5), 0.1)
+    weak = {"das": 0, "mvdr": 0, "mvdr_robust": 0}
+    g = AngleGrid.around(10.5 + 0.0037, 3.0, 0.02)
+    for ph in np.arange(4) * np.pi / 2:
+        ap = ap_of([target_at(radar, 8.0, 10.0), target_at(radar, 8.0 + ph / kappa, 11.1)], np.array([1.0, 0.1]))
+        weak["das"] += weak_target_found(g.angles_deg, cut(ap, 8.0, g), 10.0, 11.1, -20.0, 0.15)
+        for k, bf in bfs.items():
+            weak[k] += weak_target_found(g.angles_deg, np.abs(bf.image(ap, np.array([8.0]), g.angles_rad))[0], 10.0, 11.1, -20.0, 0.15)
+    ap = ap_of([target_at(radar, 4.0, -20.0), target_at(radar, 8.0, 10.0)])
+    grid = AngleGrid(-60.0, 0.25, 481)
+    with threadpool_limits(1):
+        ms = {
+            "das_far_field": _best_ms(lambda: DelayAndSum(angles=grid)(ap), repeats),
+            "mvdr": _best_ms(lambda: Capon(angles=grid)(ap), repeats),
+            "mvdr_robust": _best_ms(lambda: RobustCapon(angles=grid)(ap), repeats),
+        }
+        r = radar.range_axis_m()
+        pts = np.stack([r[:, None] * np.cos(grid.angles_rad), r[:, None] * np.sin(grid.angles_rad), np.zeros((r.size, grid.n))], -1)
+        ms["backprojection_same_grid"] = _best_ms(lambda: Backprojection().at_points(ap, pts), repeats)
+    return {
+        "pair_0p5deg_resolved_of_8": pair,
+        "weak_20db_found_of_4": weak,
+        "image_shape": [int(radar.chirp.n_samples), grid.n],
+        "beamform_ms": ms,
+        "mvdr_cost_vs_das": ms["mvdr"] / ms["das_far_field"],
+        "mvdr_cost_vs_backprojection": ms["mvdr"] / ms["backprojection_same_grid"],
+        "mvdr_robust_cost_vs_das": ms["mvdr_robust"] / ms["das_far_field"],
+    }

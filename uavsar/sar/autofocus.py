@@ -121,7 +121,7 @@ class OdometryUncertainty:
             object.__setattr__(self, name, tuple(float(x) for x in v))
 
     @classmethod
-    def from_covariance(cls, P_33: np.ndarray, bias_fraction: float = 0.5) -> "OdometryUncertainty":
+    def from_covariance(cls, P_33: np.ndarray, bias_fraction: float = 0.5) -> OdometryUncertainty:
         """From the autopilot's velocity covariance (radar frame, m^2/s^2): its diagonal is the
         per-frame variance; ``bias_fraction`` of its standard deviation is taken as the window bias."""
         P = np.asarray(P_33, dtype=float)

@@ -14,6 +14,8 @@ from uavsar.sar.beamformers import (
     Backprojection,
     Beamformer,
     BeamformerError,
+    Capon,
+    RobustCapon,
     BeamformerKind,
     CartesianGrid,
     CartesianImage,
@@ -37,6 +39,8 @@ from uavsar.sar.imaging import (
     resize_for_model,
     to_db,
 )
+from uavsar.sar.tapers import NO_WEIGHTING, ApertureWeighting, Taper
+from uavsar.sar.detection import CfarConfig, CfarKind, PointCloud2D, cfar_2d, detect_points, detections_to_points
 from uavsar.sar.reasons import RejectReason, WindowRejectedError
 from uavsar.sar.autofocus import (
     AutofocusConfig,
@@ -55,5 +59,6 @@ __all__ = [
     "MODEL_SHAPE", "ImagingError", "ImagingLevels", "LevelsPreset", "model_input", "normalise_db",
     "normalised_image", "resize_for_model", "to_db", "RejectReason", "WindowRejectedError",
     "AutofocusConfig", "AutofocusKind", "AutofocusRefusal", "AutofocusResult", "OdometryUncertainty",
-    "FormedImage", "form_image",
+    "FormedImage", "form_image", "Capon", "RobustCapon", "NO_WEIGHTING", "ApertureWeighting", "Taper",
+    "CfarConfig", "CfarKind", "PointCloud2D", "cfar_2d", "detect_points", "detections_to_points",
 ]

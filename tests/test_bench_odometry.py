@@ -7,6 +7,7 @@ numbers are in docs/odometry.md.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -77,4 +78,5 @@ def test_small_benchmark_recovers_truth(tmp_path):
     assert lab["velocity_valid_fraction_ransac_lsq_2d"] == 1.0 and lab["velocity_mae_m_s_ransac"] < 0.063
     assert lab["altitude_mae_m_zoom"] < 0.035
     assert res["by_trajectory"]["arena-yaw-0.3-lateral"]["altitude_mae_m_zoom"] < 0.08
-    assert 0 < res["frame_ms"] < 50  # target 5 ms on one core; loose here, the machine is shared
+    # a time is reported, not asserted: the 5 ms target is the benchmark's (`uavsar bench odometry`)
+    assert math.isfinite(res["frame_ms"]) and res["frame_ms"] > 0

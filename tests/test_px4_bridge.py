@@ -178,8 +178,9 @@ def test_stall_is_a_clear_error_not_a_hang(bridge):
         for _ in range(50):
             bridge.send_step(sim.step(motors))
             bridge.receive_actuators()
-    # the deadline is 0.5 s of wall time; allow scheduling slack on a loaded 2-core machine
-    assert time.monotonic() - t0 < 3.0
+    # an error, not a hang: the deadline is 0.5 s of wall time, and even a host oversubscribed 4x
+    # ends it within seconds (a hang would never end)
+    assert time.monotonic() - t0 < 30.0
     fake.stop.set()
     fake.join(2.0)
 

@@ -336,24 +336,12 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     Refuses a missing or unreadable file, one over `MAX_YAML_BYTES`, text that is not UTF-8 or
     not YAML, and a document that is not a mapping with string keys.
     """
-    import yaml
+    from radar_emulator.yamlfile import load_yaml_file
 
     path = Path(path)
     if not path.is_file():
         raise RealDataError(f"no such {what}: {path}")
-    try:
-        size = path.stat().st_size
-        if size > MAX_YAML_BYTES:
-            raise RealDataError(f"{path.name}: {size} bytes, over the limit of {MAX_YAML_BYTES} (MAX_YAML_BYTES)")
-        doc = yaml.safe_load(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise RealDataError(f"{path.name}: byte {e.start}: not UTF-8 text ({e.reason})") from None
-    except OSError as e:
-        raise RealDataError(f"{path.name}: cannot read: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        raise RealDataError(f"{path.name}: not valid YAML: {e}") from None
-    except RecursionError:
-        raise RealDataError(f"{path.name}: not valid YAML: nested too deeply") from None
+    doc = load_yaml_file(path, MAX_YAML_BYTES, RealDataError, path.name, "MAX_YAML_BYTES")
     if doc is None:
         doc = {}
     if not isinstance(doc, dict):

@@ -238,22 +238,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
         The file is missing, not YAML, or an entry is wrong; the message names the file and the
         entry (``acceptance.yaml: vary.mission.speed: 'speed' is not a parameter of lateral_pass``).
     """
-    import yaml
+    from radar_emulator.yamlfile import load_yaml_file
 
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_SWEEP_FILE_BYTES:
-            raise SweepFileError(f"{path}: {size} bytes, over the limit of {MAX_SWEEP_FILE_BYTES} (MAX_SWEEP_FILE_BYTES)")
-        data = yaml.safe_load(path.read_bytes().decode("utf-8"))
-    except OSError as exc:
-        raise SweepFileError(f"{path}: cannot read the sweep file: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise SweepFileError(f"{path}: byte {exc.start}: not UTF-8 text ({exc.reason})") from None
-    except yaml.YAMLError as exc:
-        raise SweepFileError(f"{path}: not valid YAML: {exc}") from None
-    except RecursionError:
-        raise SweepFileError(f"{path}: not valid YAML: nested too deeply") from None
+    data = load_yaml_file(path, MAX_SWEEP_FILE_BYTES, SweepFileError, str(path), "MAX_SWEEP_FILE_BYTES")
     return parse_sweep(data, source=path)
 
 

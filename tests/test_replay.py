@@ -166,3 +166,15 @@ def test_ros2_field_bag_with_yaml_map(tmp_path, rng):
     bad.write_text(fmap.read_text().replace("/rig/radar", "/nope"))
     with pytest.raises(MissingTopicError, match="/nope"):
         replay(bag, config=bad)
+
+
+def test_a_log_over_the_reader_s_limit_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    from harness.logs import reader
+    from harness.logs.schema import LogError
+
+    big = tmp_path / "big.mcap"
+    with open(big, "wb") as f:  # sparse: 64 kB of zeros past the limit set below
+        f.truncate(64 * 1024)
+    monkeypatch.setattr(reader, "MAX_LOG_BYTES", 32 * 1024)
+    with pytest.raises(LogError, match="over the limit of 32768 \\(MAX_LOG_BYTES\\)"):
+        reader.FlightLogReader(big)

@@ -182,6 +182,12 @@ def _to_record(topic: str, msgtype: str, t_s: float, msg) -> Record | None:
     return None
 
 
+MAX_LOG_BYTES = 4 * 2**30
+"""Largest log a `FlightLogReader` opens [bytes] (4 GiB): it holds every message of the log in
+memory. ``./dev fly`` logs 0.27 MB a second of flight (14.8 MB for 55 s, the down radar's first
+8 chirp loops, no front cubes): 4 GiB is over four hours of it."""
+
+
 class FlightLogReader:
     """Read a flight log: our ``.mcap`` files, or a ROS 2 bag (a folder with ``metadata.yaml`` and
     ``.db3`` / ``.mcap`` storage, or the ``.db3`` file inside it).
@@ -206,6 +212,11 @@ class FlightLogReader:
         self.issues = LogIssues()
         if not self.path.exists():
             raise LogError(f"no such log: {self.path}")
+        size = self.path.stat().st_size if self.path.is_file() else sum(
+            f.stat().st_size for f in self.path.iterdir() if f.is_file())
+        if size > MAX_LOG_BYTES:
+            raise LogError(f"{self.path.name}: {size} bytes, over the limit of {MAX_LOG_BYTES} (MAX_LOG_BYTES): the "
+                           "reader holds a log's messages in memory; cut the log (mcap filter / ros2 bag convert)")
         self._store = typestore()
         if self.path.is_file() and self.path.suffix == ".mcap":
             self._raw = self._scan_mcap()

@@ -184,14 +184,14 @@ async def run_plan(drone, ctx, path: Path, items: list[PlanItem]) -> None:
         async def step() -> bool:
             nonlocal phase, seen
             cur = progress["current"]
-            if cur != seen:
+            if cur != seen and not (phase is not None and phase.name == "land"):  # a landing ends at the disarm
                 seen = cur
                 if phase is not None and (phase.name != "takeoff" or cur > takeoff_seq):
                     ctx.end(phase)
                     phase = None
-                if land_seq is not None and cur >= land_seq:
+                if phase is None and land_seq is not None and cur >= land_seq:
                     phase = ctx.begin("land")
-                elif cur in legs:
+                elif phase is None and cur in legs:
                     phase = ctx.begin("pass", item=cur)
             if await drone.mission_raw.is_mission_finished():
                 return True

@@ -54,6 +54,23 @@ class RangeMeasurement:
 
 
 @dataclass(frozen=True)
+class RadarVelocityMeasurement:
+    """The front radar's ego-velocity as what it is: the velocity of its mount in the radar frame.
+
+    ``v_R_m_s`` (3,) [m/s], radar axes (x boresight, y left, z up); ``covariance_m2_s2`` (3, 3)
+    [m^2/s^2] from the ego-velocity solver's fit (:class:`uavsar.ego_velocity.VelocityEstimate`);
+    ``t_s`` the time the velocity is valid at (mid-scan). ``valid=False``: NaN, never fused.
+    """
+
+    t_s: float
+    v_R_m_s: np.ndarray
+    covariance_m2_s2: np.ndarray
+    valid: bool
+    reason: str = ""
+    quality: float = float("nan")
+
+
+@dataclass(frozen=True)
 class Estimate:
     """A generic estimator output: value, covariance, quality, validity and the reason when invalid."""
 

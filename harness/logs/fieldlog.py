@@ -19,6 +19,16 @@ format of ``calib_ti_mmwave_rospkg.yaml`` plus two optional keys::
     radar_rate: 10
     imu_axes: flu   # optional: the IMU / body axes, flu (ROS REP 103, default) or frd
     time_source: record   # optional: record (bag record time, default) or header
+    extrinsics_axes: rio  # optional: the radar frame q_b_r_* is given in: rio (default) or cloud
+
+``l_b_r_*`` / ``q_b_r_*`` are the rio project's calibration format (``ekf_rio``), and rio gives
+them for *its* radar frame, not the cloud's: its ego-velocity estimator (``reve``,
+``pcl2msgToPcl``) turns every ti_mmwave_rospkg point ``(x, y, z)`` into ``(-y, x, z)`` (x to the
+right of the boresight, y along it) before the extrinsics apply. ``extrinsics_axes: rio`` (the
+default, so rio's own files work as they are) reads them so: the cloud -> body rotation is
+``R_BR = R(q_b_r) R_z(90 deg)``. ``cloud``: the quaternion maps the cloud's own axes (x boresight,
+y left, z up) into the body. The demo bag's velocities agree with its IMU only the rio way
+(``docs/logs.md``).
 
 The body frame of such a rig is the IMU's (``base_link``, FLU in ROS). :func:`read_field_log`
 returns everything in **body FRD** (the autopilot boundary, docs/conventions.md):
@@ -45,9 +55,18 @@ from radar_emulator.realdata import (
     read_yaml_mapping,
 )
 
-__all__ = ["FIELD_MAP_KEYS", "BodyAxes", "FieldMap", "FieldRun", "find_field_map", "read_field_log", "read_field_map"]
+__all__ = ["FIELD_MAP_KEYS", "BodyAxes", "ExtrinsicsAxes", "FieldMap", "FieldRun", "find_field_map", "read_field_log", "read_field_map"]
 
 _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+_RZ_90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""rio's radar frame from the ti_mmwave_rospkg cloud's: ``p_rio = (-y, x, z) = R_z(90 deg) p_cloud``."""
+
+
+class ExtrinsicsAxes(str, Enum):
+    """The radar frame a field map's ``q_b_r_*`` is given in (see the module docstring)."""
+
+    RIO = "rio"
+    CLOUD = "cloud"
 
 
 class BodyAxes(str, Enum):
@@ -61,8 +80,8 @@ class BodyAxes(str, Enum):
 class FieldMap:
     """Topic names and radar extrinsics of a field log (see the module docstring).
 
-    ``p_BR_m`` (3,) and ``R_BR`` (3, 3): radar origin and radar -> body rotation in the rig's own
-    body axes ``body_axes``.
+    ``p_BR_m`` (3,) and ``R_BR`` (3, 3): radar origin and radar (the cloud's axes) -> body rotation in
+    the rig's own body axes ``body_axes``; ``extrinsics_axes`` says how ``q_b_r_*`` was read.
     """
 
     imu_topic: str
@@ -74,6 +93,7 @@ class FieldMap:
     time_source: BagTime = BagTime.RECORD
     radar_frame_s: float = float("nan")
     radar_rate_hz: float = float("nan")
+    extrinsics_axes: ExtrinsicsAxes = ExtrinsicsAxes.RIO
 
     def __post_init__(self) -> None:
         if not (self.imu_topic and self.radar_topic):
@@ -88,7 +108,7 @@ class FieldMap:
 FIELD_MAP_KEYS = (
     "topic_imu", "topic_radar_scan", "topic_radar_trigger",
     "l_b_r_x", "l_b_r_y", "l_b_r_z", "q_b_r_x", "q_b_r_y", "q_b_r_z", "q_b_r_w",
-    "radar_frame_ms", "radar_rate", "imu_axes", "time_source",
+    "radar_frame_ms", "radar_rate", "imu_axes", "time_source", "extrinsics_axes",
 )
 """Every key a field map may have (the module docstring); any other is refused, so a misspelt
 optional key (``imu_axis: frd``) is not silently left at its default."""
@@ -110,20 +130,22 @@ def read_field_map(path: str | Path) -> FieldMap:
         cal = read_calibration(path)
     except RealDataError as e:
         raise LogError(str(e)) from None
-    for key in ("imu_axes", "time_source"):
+    for key in ("imu_axes", "time_source", "extrinsics_axes"):
         if key in doc and not isinstance(doc[key], str):
             raise LogError(f"{path.name}: {key}: expected a string, got {type(doc[key]).__name__}")
     try:
         axes = BodyAxes(str(doc.get("imu_axes", "flu")).lower())
         ts = BagTime(str(doc.get("time_source", "record")).lower())
+        ext = ExtrinsicsAxes(str(doc.get("extrinsics_axes", "rio")).lower())
     except ValueError as e:
         raise LogError(f"{path.name}: {str(e)[:200]}") from None
     imu, radar = doc.get("topic_imu"), doc.get("topic_radar_scan")
     if not imu or not radar:
         raise LogError(f"{path.name}: needs topic_imu and topic_radar_scan, has {sorted(k for k in doc if k.startswith('topic_'))}")
     return FieldMap(imu_topic=str(imu), radar_topic=str(radar), trigger_topic=doc.get("topic_radar_trigger"),
-                    p_BR_m=cal.p_BR_B, R_BR=cal.R_BR, body_axes=axes, time_source=ts,
-                    radar_frame_s=cal.radar_frame_s, radar_rate_hz=cal.radar_rate_hz)
+                    p_BR_m=cal.p_BR_B, R_BR=cal.R_BR @ _RZ_90 if ext is ExtrinsicsAxes.RIO else cal.R_BR,
+                    body_axes=axes, time_source=ts, radar_frame_s=cal.radar_frame_s, radar_rate_hz=cal.radar_rate_hz,
+                    extrinsics_axes=ext)
 
 
 def find_field_map(bag: str | Path) -> Path | None:

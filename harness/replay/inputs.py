@@ -34,6 +34,18 @@ class EkfBackend(str, Enum):
     PX4 = "px4"
 
 
+class Aiding(str, Enum):
+    """How the front radar's ego-velocity reaches the EKF.
+
+    ``FLOW``: as optical flow with the down radar's range (the paper's form, what PX4 flights
+    send); ``VELOCITY``: as what it is, the 3-D velocity of the radar's mount in the radar frame
+    with the solver's covariance (no down range, no level platform needed).
+    """
+
+    FLOW = "flow"
+    VELOCITY = "velocity"
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """Replay settings.
@@ -65,8 +77,26 @@ class ReplayConfig:
     landed_range_gap_s: float = 0.3
     score_window_s: tuple[float, float] | None = None
     ekf_params: Any = None
+    aiding: Aiding | None = None
+    """None: ``VELOCITY`` where the log has no down-looking range (no down-radar ADC), else ``FLOW``."""
+    scan_trigger_lag: int | None = None
+    """Which hardware trigger a field log's scan belongs to (:func:`scan_validity_times`); None:
+    the replay calibrates it (0, 1 or 2 triggers back, the one whose radar-velocity NIS is least,
+    as rio's filter calibrates the radar's time offset)."""
+    align_s: float = 1.0
+    """Velocity aiding: the first ``align_s`` of IMU data, the rig still, give the initial attitude
+    (gravity), the gyro bias and the IMU's noise (see :func:`harness.replay.run.imu_noise_from_still`)."""
 
     def __post_init__(self) -> None:
+        if self.aiding is not None:
+            try:
+                object.__setattr__(self, "aiding", Aiding(getattr(self.aiding, "value", self.aiding)))
+            except ValueError:
+                raise ReplayError(f"aiding {self.aiding!r}: use {' or '.join(a.value for a in Aiding)}") from None
+        if self.scan_trigger_lag is not None and self.scan_trigger_lag not in (0, 1, 2):
+            raise ReplayError(f"scan_trigger_lag must be 0, 1 or 2, got {self.scan_trigger_lag}")
+        if not (math.isfinite(self.align_s) and self.align_s > 0):
+            raise ReplayError(f"align_s must be > 0, got {self.align_s}")
         if self.solver is not None:
             object.__setattr__(self, "solver", EgoSolver(getattr(self.solver, "value", self.solver)))
         if not (math.isfinite(self.nominal_distance_m) and self.nominal_distance_m > 0):
@@ -90,6 +120,17 @@ class ReplayInputs:
     scans_N5: tuple[np.ndarray, ...]
     R_BR: np.ndarray
     p_BR_B_m: np.ndarray
+    scan_valid_t_s: np.ndarray | None = None
+    """Time each scan's velocity is valid at (field logs with a hardware trigger: the trigger plus
+    half the scan's exposure, :func:`scan_validity_times`); None: ``scan_t_s``."""
+    trigger_t_s: np.ndarray | None = None
+    """The radar's hardware-trigger times (field logs that record them)."""
+    radar_frame_s: float = float("nan")
+    radar_rate_hz: float = float("nan")
+    trigger_lag: int | None = None
+    """Which trigger ``scan_valid_t_s`` took: 0 the last before the scan arrived, 1 the one before."""
+    trigger_lag_nis: dict | None = None
+    """The median radar-velocity NIS of each lag tried (``harness.replay.run.calibrate_trigger_lag``)."""
     adc: tuple[AdcRecord, ...] = ()
     truth: dict | None = None
     sar_windows: tuple = ()
@@ -132,11 +173,46 @@ def _load_field(path: Path, cfg: ReplayConfig) -> ReplayInputs:
     from harness.logs.fieldlog import read_field_log
 
     run = read_field_log(path, cfg.field_map)
+    scan_t = np.array([s.t_s for s in run.scans])
+    trig = np.asarray(run.log.trigger_t_s, float)
+    lag = cfg.scan_trigger_lag if cfg.scan_trigger_lag is not None else 0
     return ReplayInputs(
         source="field_log", imu_t_s=run.imu_t_s, gyro_B_rad_s=run.gyro_B_rad_s, accel_B_m_s2=run.accel_B_m_s2,
-        scan_t_s=np.array([s.t_s for s in run.scans]), scans_N5=tuple(s.points_N5 for s in run.scans),
+        scan_t_s=scan_t, scans_N5=tuple(s.points_N5 for s in run.scans),
         R_BR=run.R_BR, p_BR_B_m=run.p_BR_B_m,
+        scan_valid_t_s=scan_validity_times(scan_t, trig, run.field_map.radar_frame_s, run.field_map.radar_rate_hz, lag)
+        if trig.size else None,
+        trigger_t_s=trig if trig.size else None, radar_frame_s=run.field_map.radar_frame_s,
+        radar_rate_hz=run.field_map.radar_rate_hz, trigger_lag=lag if trig.size else None,
     )
+
+
+def scan_validity_times(scan_t_s: np.ndarray, trigger_t_s: np.ndarray, frame_s: float, rate_hz: float,
+                        lag: int = 0) -> np.ndarray:
+    """The time each scan's Doppler is valid at: its hardware trigger plus half the exposure
+    ``frame_s``. The trigger is the last one before the scan arrived (within one scan period),
+    or with ``lag`` = k the k-th before that one (a radar that outputs frame N while it measures
+    frame N + k: the TI demo firmware's processing and UART output run one frame behind the
+    chirps); scans with no such trigger keep their arrival time less the median trigger-to-mid-scan
+    delay of the others (their own arrival time when the log has no trigger)."""
+    t = np.asarray(scan_t_s, float)
+    trig = np.sort(np.asarray(trigger_t_s, float))
+    if trig.size == 0 or t.size == 0:
+        return t.copy()
+    half = 0.5 * frame_s if math.isfinite(frame_s) and frame_s > 0 else 0.0
+    period = 1.0 / rate_hz if math.isfinite(rate_hz) and rate_hz > 0 else 0.1
+    j = np.searchsorted(trig, t, side="right") - 1
+    ok = j >= 0
+    delay = np.full(t.size, np.inf)
+    delay[ok] = t[ok] - trig[j[ok]]
+    ok &= delay < period
+    jl = j - int(lag)
+    ok &= jl >= 0
+    out = t.copy()
+    out[ok] = trig[jl[ok]] + half
+    if ok.any() and not ok.all():
+        out[~ok] = t[~ok] - float(np.median(t[ok] - out[ok]))
+    return out
 
 
 def load_inputs(path: str | Path, cfg: ReplayConfig = ReplayConfig()) -> ReplayInputs:

@@ -42,6 +42,7 @@ import numpy as np
 from harness.logs.schema import AdcRecord
 from harness.replay.figures import err_stats, interp_truth, odometry_figures
 from harness.replay.inputs import (
+    Aiding,
     EkfBackend,
     Px4ReplayUnavailable,
     ReplayConfig,
@@ -52,12 +53,12 @@ from harness.replay.inputs import (
 )
 from harness.replay.px4 import Px4ReplayConfig, replay_px4
 from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, estimate_ego_velocity
-from uavsar.measurements import RangeMeasurement
+from uavsar.measurements import RadarVelocityMeasurement, RangeMeasurement
 
 log = logging.getLogger(__name__)
 
 
-__all__ = ["ReplayEkf", "make_embedded_ekf", "replay", "run_replay"]
+__all__ = ["ImuNoise", "ReplayEkf", "imu_noise_from_still", "make_embedded_ekf", "replay", "resolve_aiding", "run_replay"]
 
 
 @runtime_checkable
@@ -76,7 +77,103 @@ class ReplayEkf(Protocol):
 
 
 # ----------------------------------------------------------------------------------- EKF
-def _make_ekf(ekf: EkfBackend | str | ReplayEkf, px4_path, cfg: ReplayConfig) -> tuple[ReplayEkf, str]:
+GYRO_NOISE_FLOOR_RAD_S_RT_HZ = 1.0e-3
+"""Lowest gyro noise density the replay's EKF is given [rad/s/sqrt(Hz)]. A still second measures
+the sensor's white noise only (an ADIS16448: 2e-4, its datasheet's 0.66 deg/sqrt(h)); in motion a
+MEMS gyro adds g-sensitivity, scale-factor and misalignment errors and the 200 Hz strapdown its
+coning error, together a few 1e-3 of the rate: PX4's EKF2_GYR_NOISE default is 1.5e-2 rad/s
+(a per-sample figure at ekf2's 100 Hz, 1.5e-3 as a density). The floor is that class of figure,
+below ekf2's."""
+ACCEL_NOISE_FLOOR_M_S2_RT_HZ = 1.0e-2
+"""Lowest accelerometer noise density [m/s^2/sqrt(Hz)] (the ADIS16448's white noise is 2.3e-3;
+in motion vibration, the lever arm between accelerometer and rotation centre and the sampling of
+a hand-held or flying rig's jerk dominate; PX4's EKF2_ACC_NOISE 0.35 m/s^2 per sample at 100 Hz is
+3.5e-2 as a density). Same reasoning as the gyro floor."""
+EXTRINSIC_ROTATION_STD_RAD = math.radians(2.0)
+"""The radar-to-IMU rotation's error a hand-eye calibration leaves, about 2 degrees (rio's ego-velocity
+estimator models 2 degrees, ``model_noise_offset_deg``): a velocity of the radar of speed ``|v|``
+is then wrong by ``|v| sin(2 deg)`` across it, the EKF's ``radar_velocity_noise_rel``."""
+STILL_GYRO_MAX_RAD_S = 0.05
+"""The alignment second counts as still if no gyro axis deviates from its mean by more than this
+(rms) and ..."""
+STILL_ACCEL_MAX_M_S2 = 0.5
+"""... no accelerometer axis by more than this (rms): a hand held still, a vehicle on its feet with
+motors off. Otherwise the replay says so in its issues (the attitude is then the mean's, still
+gravity's direction to a few degrees)."""
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """The IMU over the alignment window: white-noise densities ``std * sqrt(dt)`` (the per-sample
+    standard deviation of a white sequence sampled every ``dt`` is ``N / sqrt(dt)``), the mean rate
+    (the gyro bias at rest) and whether the window was still."""
+
+    gyro_rad_s_rt_hz: float
+    accel_m_s2_rt_hz: float
+    gyro_mean_rad_s: tuple[float, float, float]
+    accel_std_m_s2: tuple[float, float, float]
+    gyro_std_rad_s: tuple[float, float, float]
+    rate_hz: float
+    n: int
+    still: bool
+
+
+def imu_noise_from_still(t_s: np.ndarray, gyro_B_rad_s: np.ndarray, accel_B_m_s2: np.ndarray,
+                         duration_s: float = 1.0) -> ImuNoise:
+    """Estimate the IMU's white noise and gyro bias over its first ``duration_s`` (see :class:`ImuNoise`)."""
+    t = np.asarray(t_s, float)
+    sel = t <= t[0] + duration_s
+    if sel.sum() < 3:
+        raise ReplayError(f"{int(sel.sum())} IMU samples in the first {duration_s} s: too few to align on")
+    g, a = np.asarray(gyro_B_rad_s, float)[sel], np.asarray(accel_B_m_s2, float)[sel]
+    dt = float(np.median(np.diff(t[sel])))
+    gs, as_ = g.std(axis=0), a.std(axis=0)
+    still = bool(gs.max() <= STILL_GYRO_MAX_RAD_S and as_.max() <= STILL_ACCEL_MAX_M_S2)
+    return ImuNoise(gyro_rad_s_rt_hz=float(np.sqrt(np.mean(gs**2) * dt)),
+                    accel_m_s2_rt_hz=float(np.sqrt(np.mean(as_**2) * dt)),
+                    gyro_mean_rad_s=tuple(float(x) for x in g.mean(axis=0)),
+                    accel_std_m_s2=tuple(float(x) for x in as_), gyro_std_rad_s=tuple(float(x) for x in gs),
+                    rate_hz=1.0 / dt if dt > 0 else float("nan"), n=int(sel.sum()), still=still)
+
+
+def resolve_aiding(inp: ReplayInputs, cfg: ReplayConfig) -> Aiding:
+    """``cfg.aiding``, or by default VELOCITY where the log has no down-looking range, else FLOW."""
+    if cfg.aiding is not None:
+        return cfg.aiding
+    return Aiding.FLOW if inp.adc else Aiding.VELOCITY
+
+
+def velocity_ekf_params(inp: ReplayInputs, cfg: ReplayConfig, base=None, doppler_resolution_m_s: float | None = None):
+    """EKF parameters for radar-velocity aiding on ``inp``: the radar mount from the log, alignment
+    over ``cfg.align_s`` with the gyro bias, the IMU noise estimated there and floored
+    (:data:`GYRO_NOISE_FLOOR_RAD_S_RT_HZ`, :data:`ACCEL_NOISE_FLOOR_M_S2_RT_HZ`); the radar's noise
+    floor one Doppler bin of the solver (``doppler_resolution_m_s``, None: the replay's solver
+    parameters; a bin's quantisation is common to every detection of a scan, so no fit averages it
+    away) and the relative term :data:`EXTRINSIC_ROTATION_STD_RAD`. Returns ``(params, ImuNoise)``."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from harness.autopilots.embedded.ekf import EkfParams
+
+    noise = imu_noise_from_still(inp.imu_t_s, inp.gyro_B_rad_s, inp.accel_B_m_s2, cfg.align_s)
+    q = Rotation.from_matrix(np.asarray(inp.R_BR, float)).as_quat()  # x, y, z, w
+    if doppler_resolution_m_s is None:
+        doppler_resolution_m_s = _resolve(inp, cfg).ego_params.doppler_resolution_m_s
+    params = replace(
+        base if base is not None else EkfParams(),
+        radar_pos_B_m=tuple(float(x) for x in inp.p_BR_B_m), radar_q_BR_xyzw=tuple(float(x) for x in q / np.linalg.norm(q)),
+        align_duration_s=cfg.align_s, align_gyro_bias=True,
+        gyro_noise_rad_s_rt_hz=max(noise.gyro_rad_s_rt_hz, GYRO_NOISE_FLOOR_RAD_S_RT_HZ),
+        accel_noise_m_s2_rt_hz=max(noise.accel_m_s2_rt_hz, ACCEL_NOISE_FLOOR_M_S2_RT_HZ),
+        radar_velocity_noise_m_s=float(doppler_resolution_m_s),
+        radar_velocity_noise_rel=math.sin(EXTRINSIC_ROTATION_STD_RAD),
+    )
+    return params, noise
+
+
+def _make_ekf(ekf: EkfBackend | str | ReplayEkf, px4_path, cfg: ReplayConfig,
+              inp: ReplayInputs | None = None) -> tuple[ReplayEkf, str]:
     if not isinstance(ekf, (str, EkfBackend)):
         if not isinstance(ekf, ReplayEkf):
             raise ReplayError(f"ekf object {type(ekf).__name__} lacks predict / fuse_flow / fuse_range / snapshot")
@@ -87,24 +184,29 @@ def _make_ekf(ekf: EkfBackend | str | ReplayEkf, px4_path, cfg: ReplayConfig) ->
         raise ReplayError(f"unknown ekf {ekf!r}; use one of {[b.value for b in EkfBackend]}") from None
     if backend is EkfBackend.PX4:
         raise ReplayError("ekf='px4' is replayed by replay() itself (harness.replay.px4), not stepped here")
-    return make_embedded_ekf(cfg), backend.value
+    return make_embedded_ekf(cfg, inp=inp), backend.value
 
 
-def make_embedded_ekf(cfg: ReplayConfig = ReplayConfig(), source: str = "flight_log"):
+def make_embedded_ekf(cfg: ReplayConfig = ReplayConfig(), source: str = "flight_log", inp: ReplayInputs | None = None):
     """A fresh :class:`harness.autopilots.embedded.ekf.Ekf` as ``uavsar fly`` builds it: the range finder at
     the down radar's mount (``MOUNT_DOWN.p_BR_B``) and the landed height of the vehicle at rest
-    (``VehicleParams.rest_height_m``); ``cfg.ekf_params`` overrides."""
+    (``VehicleParams.rest_height_m``); ``cfg.ekf_params`` overrides. Given the inputs and radar-velocity
+    aiding (:func:`resolve_aiding`), the parameters are :func:`velocity_ekf_params` on top of those."""
     from harness.autopilots.embedded.ekf import Ekf, EkfParams
     from harness.world.frames import MOUNT_DOWN
     from harness.world.vehicle import VehicleParams
 
+    if inp is not None:
+        source = inp.source
     if cfg.ekf_params is not None:
         return Ekf(cfg.ekf_params, p0_N=np.zeros(3))
-    if source != "flight_log":
-        return Ekf(EkfParams(), p0_N=np.zeros(3))
+    ours = source == "flight_log"
     h0 = VehicleParams().rest_height_m
-    params = EkfParams(range_pos_B_m=tuple(float(x) for x in MOUNT_DOWN.p_BR_B), landed_height_m=h0)
-    return Ekf(params, p0_N=np.array([0.0, 0.0, -h0]))  # our logs start on the feet
+    base = EkfParams(range_pos_B_m=tuple(float(x) for x in MOUNT_DOWN.p_BR_B), landed_height_m=h0) if ours else EkfParams()
+    p0 = np.array([0.0, 0.0, -h0]) if ours else np.zeros(3)  # our logs start on the feet
+    if inp is not None and resolve_aiding(inp, cfg) is Aiding.VELOCITY:
+        base, _ = velocity_ekf_params(inp, cfg, base)
+    return Ekf(base, p0_N=p0)
 
 
 def _find_px4_or_raise(px4_path):
@@ -189,6 +291,136 @@ def _altitudes(adc: tuple[AdcRecord, ...]) -> dict | None:
             "fft_m": np.array([e.range_fft_m for e in ests]), "estimates": ests}
 
 
+MOVING_SPEED_M_S = 0.1
+"""A scan is of the moving part of a recording when the radar's speed is above this (about four
+Doppler bins of the IWR6843 / IWR1843 presets): the consistency figures are taken from the first
+to the last such scan, the rig's still start and end left out."""
+
+_DOF = {"flow": 2, "range": 1, "baro": 1, "mag": 1, "radar_velocity": 3}
+
+
+def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray | None = None) -> dict:
+    """Per aiding source: counts (fused / gated / invalid / resets and the rest), the fraction of
+    valid measurements fused, and the NIS of the tested ones (fused or gated) against its chi-square:
+    the mean with its 95 % band for that many samples (``chi2(n dof) / n``) and the share of samples
+    inside the single-sample 95 % band."""
+    from scipy.stats import chi2
+
+    out: dict = {}
+    for name, f in fusion.items():
+        st = Counter(f["status"])
+        dof = _DOF.get(name, 1)
+        nis = np.array(f["nis"], float)
+        status = np.array(f["status"])
+        tested = np.isin(status, ["fused", "rejected_gate"]) & np.isfinite(nis)
+        n_valid = int(sum(v for k, v in st.items() if k not in ("invalid", "low_quality", "out_of_range")))
+        fused = st.get("fused", 0) + st.get("reset", 0)
+        band1 = [float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))]
+        n = int(tested.sum())
+        rec = {
+            "counts": {"fused": st.get("fused", 0), "gated": st.get("rejected_gate", 0), "invalid": st.get("invalid", 0),
+                       "resets": st.get("reset", 0),
+                       **{k: v for k, v in st.items() if k not in ("fused", "rejected_gate", "invalid", "reset")}},
+            "n": int(len(status)), "n_valid": n_valid,
+            "fused_fraction_of_valid": float(fused / n_valid) if n_valid else float("nan"),
+            "dof": dof, "nis_n": n,
+            "nis_mean": float(nis[tested].mean()) if n else float("nan"),
+            "nis_median": float(np.median(nis[tested])) if n else float("nan"),
+            "nis_mean_band_95": [float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)] if n else [],
+            "nis_band_95": band1,
+            "nis_inside_band_fraction": float(np.mean((nis[tested] >= band1[0]) & (nis[tested] <= band1[1]))) if n else float("nan"),
+        }
+        if name == "radar_velocity" and valid_scans is not None:
+            rec["n_valid_scans"] = int(np.sum(valid_scans))
+            rec["fused_fraction_of_valid_scans"] = float(fused / max(int(np.sum(valid_scans)), 1))
+        out[name] = rec
+    return out
+
+
+def consistency(out: dict, inp: ReplayInputs, fusion: dict, aiding: Aiding, valid: np.ndarray,
+                v_B: np.ndarray, ekf_v_B: np.ndarray) -> dict:
+    """EKF against the radar over the moving part (:data:`MOVING_SPEED_M_S`), where a log has no truth.
+
+    ``prior_rms_m_s``: velocity aiding: RMS per body axis of ``R_BR (h(x^-) - z)``, the EKF's own
+    prediction of the radar's velocity (lever arm included, at the scan's validity time, before the
+    scan is fused) less the radar's, over the tested scans (the acceptance figure); ``snapshot_rms_m_s``:
+    RMS per body axis of the EKF's body velocity when the scan arrives less the radar's body velocity
+    (lever arm not removed, and the radar's velocity is of its validity time, a scan's latency earlier).
+    ``nan_free``: no NaN in the EKF's trajectory."""
+    t = inp.scan_t_s
+    speed = np.linalg.norm(np.where(valid[:, None], v_B, 0.0), axis=1)
+    fast = np.flatnonzero(valid & (speed > MOVING_SPEED_M_S))
+    res: dict = {"moving_speed_m_s": MOVING_SPEED_M_S,
+                 "nan_free": bool(np.all(np.isfinite(np.array(out["ekf"]["p_N_m"], float)))
+                                  and np.all(np.isfinite(np.array(out["ekf"]["v_N_m_s"], float))))}
+    if fast.size == 0:
+        res["moving_window_s"] = []
+        return res
+    t0, t1 = float(t[fast[0]]), float(t[fast[-1]])
+    res["moving_window_s"] = [t0, t1]
+    mov = valid & (t >= t0) & (t <= t1)
+    if ekf_v_B.shape[0] == t.size:
+        d = ekf_v_B[mov] - v_B[mov]
+        res["snapshot_rms_m_s"] = {ax: float(np.sqrt(np.nanmean(d[:, i] ** 2))) for i, ax in enumerate("xyz")}
+    rv = fusion.get("radar_velocity")
+    if aiding is Aiding.VELOCITY and rv:
+        ft = np.array(rv["t_s"], float)
+        status = np.array(rv["status"])
+        ok = np.isin(status, ["fused", "rejected_gate"]) & (ft >= t0 - 0.1) & (ft <= t1 + 0.1)
+        y = np.array([v if len(v) == 3 else [np.nan] * 3 for v in rv["innovation"]], float).reshape(-1, 3)
+        d = -(y[ok] @ np.asarray(inp.R_BR, float).T)
+        res["prior_rms_m_s"] = {ax: float(np.sqrt(np.mean(d[:, i] ** 2))) if d.size else float("nan")
+                                for i, ax in enumerate("xyz")}
+        res["prior_n"] = int(ok.sum())
+    return res
+
+
+def _parameters(ekf, inp: ReplayInputs, cfg: ReplayConfig, rs, aiding: Aiding) -> dict:
+    """What the replay ran with: the aiding, the solver, the EKF's parameters, the IMU noise the
+    alignment second measured (velocity aiding)."""
+    from dataclasses import asdict, is_dataclass
+
+    par: dict = {"aiding": aiding.value, "solver": rs.solver.value, "ego_velocity": asdict(rs.ego_params),
+                 "R_BR": np.asarray(inp.R_BR).tolist(), "p_BR_B_m": np.asarray(inp.p_BR_B_m).tolist(),
+                 "scan_time": (f"trigger - {inp.trigger_lag} + half exposure" if inp.scan_valid_t_s is not None
+                               else "arrival"),
+                 "trigger_lag": inp.trigger_lag, "trigger_lag_nis_median": inp.trigger_lag_nis}
+    ep = getattr(ekf, "params", None)
+    if is_dataclass(ep):
+        par["ekf"] = asdict(ep)
+    if aiding is Aiding.VELOCITY:
+        par["imu_still"] = asdict(imu_noise_from_still(inp.imu_t_s, inp.gyro_B_rad_s, inp.accel_B_m_s2, cfg.align_s))
+    return par
+
+
+TRIGGER_LAGS = (0, 1, 2)
+"""Candidate scan-to-trigger lags of :func:`calibrate_trigger_lag` (a radar pipeline holds a frame or two)."""
+
+
+def calibrate_trigger_lag(inp: ReplayInputs, cfg: ReplayConfig) -> ReplayInputs:
+    """Which trigger a scan belongs to: replay with each of :data:`TRIGGER_LAGS` and keep the lag
+    whose radar-velocity updates have the least median NIS (a wrong lag shifts the radar a scan
+    period against the IMU, and during motion the innovations grow with the acceleration times the
+    shift). A discrete temporal calibration, made on the log itself as rio's filter makes its
+    continuous one; the figures of every candidate go into the result (``trigger_lag_nis``)."""
+    from dataclasses import replace
+
+    from harness.replay.inputs import scan_validity_times
+
+    scores: dict[int, float] = {}
+    best = None
+    for lag in TRIGGER_LAGS:
+        cand = replace(inp, trigger_lag=lag, scan_valid_t_s=scan_validity_times(
+            inp.scan_t_s, inp.trigger_t_s, inp.radar_frame_s, inp.radar_rate_hz, lag))
+        res = run_replay(cand, make_embedded_ekf(cfg, inp=cand), cfg)
+        f = res["fusion"].get("radar_velocity", {})
+        scores[lag] = float(f.get("nis_median", float("nan")))
+        if math.isfinite(scores[lag]) and (best is None or scores[lag] < scores[best[0]]):
+            best = (lag, cand)
+    chosen = best[1] if best is not None else inp
+    return replace(chosen, trigger_lag_nis=scores)
+
+
 def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConfig()) -> dict:
     """Run the estimators and the EKF over ``inp``; return the result dict (see :func:`replay`)."""
     from uavsar.flow import FlowIntegrator, range_measurement
@@ -199,6 +431,20 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         raise ReplayError("no radar scans in the log")
     rng = np.random.default_rng(cfg.seed)
     rs = _resolve(inp, cfg)
+    aiding = resolve_aiding(inp, cfg)
+    if aiding is Aiding.VELOCITY and not hasattr(ekf, "fuse_radar_velocity"):
+        raise ReplayError(f"aiding velocity: ekf {type(ekf).__name__} has no fuse_radar_velocity; use aiding flow")
+    scan_valid_t = inp.scan_t_s if inp.scan_valid_t_s is None else np.asarray(inp.scan_valid_t_s, float)
+    fusion: dict[str, dict[str, list]] = {}
+
+    def record(res) -> None:
+        name = getattr(res, "sensor", "flow")
+        f = fusion.setdefault(name, {"t_s": [], "status": [], "innovation": [], "innovation_var": [], "nis": []})
+        f["t_s"].append(float(getattr(res, "t_s", float("nan"))))
+        f["status"].append(_status(res))
+        f["innovation"].append(np.asarray(getattr(res, "innovation", []), float).tolist())
+        f["innovation_var"].append(np.asarray(getattr(res, "innovation_var", []), float).tolist())
+        f["nis"].append(float(getattr(res, "nis", float("nan"))))
     alt = _altitudes(inp.adc)
     ranges: list[RangeMeasurement] = [range_measurement(e) for e in alt["estimates"]] if alt else []
     flow_int = FlowIntegrator(R_BR=inp.R_BR, p_BR_B_m=inp.p_BR_B_m, max_distance_m=1e3)
@@ -220,6 +466,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
     n_points = np.zeros(n_scan, int)
     reasons: Counter = Counter()
     ekf_t, ekf_p, ekf_v, ekf_q = [], [], [], []
+    bias_g, bias_a, bias_g_std, bias_a_std = [], [], [], []
     flow_status: Counter = Counter()
     range_status: Counter = Counter()
     last_range: RangeMeasurement | None = None
@@ -241,7 +488,9 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
             last_range = ranges[ev_idx[ei]]
             if last_range.valid:
                 last_valid_range_t = last_range.t_s
-            range_status[_status(ekf.fuse_range(last_range))] += 1
+            res = ekf.fuse_range(last_range)
+            range_status[_status(res)] += 1
+            record(res)
             continue
         s = ev_idx[ei]
         pts = inp.scans_N5[s]
@@ -268,10 +517,20 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         else:
             dist = cfg.nominal_distance_m
         flow = flow_int.emit(t, est, dist)
-        flow_status[_status(ekf.fuse_flow(flow))] += 1
+        if aiding is Aiding.FLOW:
+            res = ekf.fuse_flow(flow)
+            flow_status[_status(res)] += 1
+        else:
+            res = ekf.fuse_radar_velocity(RadarVelocityMeasurement(
+                t_s=float(scan_valid_t[s]), v_R_m_s=np.asarray(est.v_R_m_s, float),
+                covariance_m2_s2=np.asarray(est.covariance, float), valid=bool(est.valid), reason=est.reason,
+                quality=float(est.quality)))
+        record(res)
         if hasattr(ekf, "set_landed"):
             # zero-velocity updates: the radar sees the rig at rest -> the EKF's on-ground fusion
-            landed = bool(cfg.zero_velocity_updates and est.valid and est.zero_velocity)
+            # (flow only: a radar velocity of zero is itself the measurement, fusing it twice would
+            # make the filter twice as sure)
+            landed = bool(cfg.zero_velocity_updates and aiding is Aiding.FLOW and est.valid and est.zero_velocity)
             if rs.landed_from_range and t - last_valid_range_t > cfg.landed_range_gap_s:
                 landed = True  # no floor echo beyond the minimum range: on its feet
             ekf.set_landed(landed)
@@ -280,6 +539,12 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         ekf_p.append(np.asarray(snap.p_N, float))
         ekf_v.append(np.asarray(snap.v_N, float))
         ekf_q.append(np.asarray(snap.q_NB, float))
+        if hasattr(snap, "gyro_bias_B_rad_s") and hasattr(snap, "P"):
+            Pd = np.sqrt(np.maximum(np.diag(np.asarray(snap.P, float))[9:15], 0.0))
+            bias_g.append(np.asarray(snap.gyro_bias_B_rad_s, float))
+            bias_a.append(np.asarray(snap.accel_bias_B_m_s2, float))
+            bias_g_std.append(Pd[:3])
+            bias_a_std.append(Pd[3:])
     # the rest of the IMU
     for m in range(i_imu, inp.imu_t_s.size):
         ekf.predict(float(inp.imu_t_s[m]), inp.gyro_B_rad_s[m], inp.accel_B_m_s2[m])
@@ -307,7 +572,18 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         "valid_fraction": float(valid.mean()),
         "ekf": {"t_s": ekf_t_a.tolist(), "p_N_m": ekf_p_a.tolist(), "v_N_m_s": ekf_v_a.tolist(),
                 "flow_status": dict(flow_status), "range_status": dict(range_status)},
+        "aiding": aiding.value,
     }
+    out["velocity"]["t_valid_s"] = scan_valid_t.tolist()
+    if bias_g:
+        out["ekf"]["gyro_bias_B_rad_s"] = np.array(bias_g).tolist()
+        out["ekf"]["gyro_bias_std_rad_s"] = np.array(bias_g_std).tolist()
+        out["ekf"]["accel_bias_B_m_s2"] = np.array(bias_a).tolist()
+        out["ekf"]["accel_bias_std_m_s2"] = np.array(bias_a_std).tolist()
+    out["fusion"] = fusion_summary(fusion, valid if aiding is Aiding.VELOCITY else None)
+    out["fusion_timeline"] = fusion
+    out["consistency"] = consistency(out, inp, fusion, aiding, valid, v_B, ekf_v_B)
+    out["parameters"] = _parameters(ekf, inp, cfg, rs, aiding)
     if inp.truth is not None and inp.truth["t_s"].size:
         tr = interp_truth(inp.truth, inp.scan_t_s)
         ok = tr["inside"]
@@ -404,8 +680,11 @@ def replay(
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}
     else:
-        engine, name = _make_ekf(ekf, px4_path, cfg)
         inp = load_inputs(log_path, cfg)
+        if (isinstance(ekf, (str, EkfBackend)) and cfg.scan_trigger_lag is None and inp.trigger_t_s is not None
+                and resolve_aiding(inp, cfg) is Aiding.VELOCITY):
+            inp = calibrate_trigger_lag(inp, cfg)
+        engine, name = _make_ekf(ekf, px4_path, cfg, inp)
         result = run_replay(inp, engine, cfg)
         result = {"log": str(log_path), "ekf_backend": name, **result}
         for line in inp.issues.get("messages", []):

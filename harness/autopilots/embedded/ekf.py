@@ -30,6 +30,20 @@ Observations (ekf2 in spirit, ``EKF2_OF_*``, ``EKF2_RNG_*``, ``EKF2_BARO_*``):
   Noise: ``sigma_v = d sigma_flow(quality)`` (``sigma_flow`` from ``flow_noise_max`` at
   ``flow_quality_min`` to ``flow_noise_min`` at 255, as EKF2_OF_N_MIN/MAX), plus a relative
   distance error.
+* **radar velocity** -> the velocity of the radar's mount in the radar frame (the ego-velocity
+  solver's 3-D fit, no range and no level platform needed):
+
+  .. math::
+
+      h(x) = R_{BR}^T \\left(R_{NB}^T v_N + \\omega_B \\times l_{BR}\\right), \\quad
+      \\omega_B = \\omega_m - b_g,
+
+  ``H_v = R_BR^T R^T``, ``H_theta = R_BR^T [v_B]_x``, ``H_bg = R_BR^T [l_BR]_x`` (``R_BR`` radar ->
+  body, ``l_BR`` the radar's origin in the body, ``radar_q_BR_xyzw`` / ``radar_pos_B_m``).
+  Noise: the solver's covariance plus ``radar_velocity_noise_m_s^2 I`` (what the fit's residuals
+  do not see: the scan's exposure, its time stamp). A scan the chi-square gate rejects (3 degrees of
+  freedom) is counted, never a reset: the radar is the filter's only velocity aid, and resetting to
+  a scan the filter disbelieves would hand it the outlier the gate is there to stop.
 * **range** -> height above the (flat) ground ``h = d R_33`` (tilt-corrected), ``h(x) = -p_z``.
 * **baro** -> ``alt_baro - offset = -p_z``; the offset is set at the first sample and then
   follows the range-aided height with a time constant ``baro_offset_tau_s`` (a terrain/baro
@@ -47,6 +61,11 @@ current state *and to every buffered state* (so a later delayed measurement does
 same error twice), and the current covariance is used. This is the cheap "delayed-state
 innovation" scheme: it neglects the correlation between the error at ``t_m`` and now (a few tens
 of ms of IMU integration), which ekf2 avoids by running the whole filter on a delayed horizon.
+
+Alignment: the mean specific force over the first ``align_samples`` IMU samples (or, with
+``align_duration_s`` > 0, over that much IMU time, the rig held still) gives roll and pitch
+(``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, hypot(f_y, f_z))``, any tilt, not assumed
+level); with ``align_gyro_bias`` the mean rate over the same samples is the initial gyro bias.
 
 Resets (as ekf2): when flow fusion starts (first measurement, or after ``flow_timeout_s`` without
 a fused flow, or after ``flow_reset_after_rejects_s`` of continuous gate rejections) the
@@ -68,7 +87,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from harness.world.frames import quat_mul_xyzw
-from uavsar.measurements import FlowMeasurement, RangeMeasurement
+from uavsar.measurements import FlowMeasurement, RadarVelocityMeasurement, RangeMeasurement
 
 __all__ = [
     "EkfError",
@@ -223,6 +242,22 @@ class EkfParams:
         Range finder position relative to the CG, body FRD [m] (EKF2_RNG_POS_*).
     init_*_std : float
         Initial standard deviations.
+    radar_pos_B_m, radar_q_BR_xyzw : tuple
+        The velocity radar's origin in the body (FRD) [m] and its rotation radar -> body
+        (x, y, z, w): the field map's ``l_b_r_*`` / ``q_b_r_*`` in body FRD.
+    radar_velocity_noise_m_s, radar_velocity_noise_rel : float
+        ``radar_velocity_noise_m_s^2 + (radar_velocity_noise_rel |z|)^2`` is added, per radar axis, to
+        the solver's covariance: what a scan's own residuals cannot see (the velocity changing over
+        the exposure, the time stamp's error; and, growing with the speed, the extrinsic rotation's
+        error and the Doppler scale).
+    radar_velocity_time_offset_s : float
+        Added to ``RadarVelocityMeasurement.t_s`` to get the time its velocity is valid at.
+    radar_velocity_timeout_s : float
+        Without a fused radar velocity for this long the radar aiding is lost (health).
+    align_duration_s : float
+        > 0: align over this much IMU time (the first still second) instead of ``align_samples``.
+    align_gyro_bias : bool
+        Take the mean rate over the alignment samples as the initial gyro bias.
     """
 
     gyro_noise_rad_s_rt_hz: float = 1.5e-3
@@ -262,21 +297,33 @@ class EkfParams:
     init_yaw_std_rad: float = 0.2
     init_gyro_bias_std_rad_s: float = 0.005
     init_accel_bias_std_m_s2: float = 0.05
+    radar_pos_B_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radar_q_BR_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    radar_velocity_noise_m_s: float = 0.02
+    radar_velocity_noise_rel: float = 0.0
+    radar_velocity_gate_probability: float = 0.9999
+    radar_velocity_time_offset_s: float = 0.0
+    radar_velocity_timeout_s: float = 1.5
+    align_duration_s: float = 0.0
+    align_gyro_bias: bool = False
 
     def __post_init__(self) -> None:
-        pos = self.range_pos_B_m
-        if len(pos) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in pos):
-            raise EkfError(f"EkfParams.range_pos_B_m must be 3 finite numbers, got {pos!r}")
+        for name, n in (("range_pos_B_m", 3), ("radar_pos_B_m", 3), ("radar_q_BR_xyzw", 4)):
+            pos = getattr(self, name)
+            if len(pos) != n or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in pos):
+                raise EkfError(f"EkfParams.{name} must be {n} finite numbers, got {pos!r}")
+        if abs(math.sqrt(sum(x * x for x in self.radar_q_BR_xyzw)) - 1.0) > 1e-6:
+            raise EkfError(f"EkfParams.radar_q_BR_xyzw must be a unit quaternion, got {self.radar_q_BR_xyzw!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "range_pos_B_m":
+            if f.name in ("range_pos_B_m", "radar_pos_B_m", "radar_q_BR_xyzw"):
                 continue
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise EkfError(f"EkfParams.{f.name} must be a finite number, got {v!r}")
             if f.name.endswith("_probability"):
                 if not 0.5 < v < 1.0:
                     raise EkfError(f"EkfParams.{f.name} must be in (0.5, 1), got {v}")
-            elif f.name not in ("mag_declination_rad", "flow_time_offset_s") and v < 0:
+            elif f.name not in ("mag_declination_rad", "flow_time_offset_s", "radar_velocity_time_offset_s") and v < 0:
                 raise EkfError(f"EkfParams.{f.name} must be >= 0, got {v}")
         if not 0 <= self.flow_quality_min <= 255:
             raise EkfError(f"EkfParams.flow_quality_min must be in 0..255, got {self.flow_quality_min}")
@@ -311,6 +358,8 @@ class FusionResult:
     innovation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     innovation_var: np.ndarray = field(default_factory=lambda: np.zeros(0))
     test_ratio: float = float("nan")
+    nis: float = float("nan")
+    """Normalised innovation squared ``y^T S^-1 y`` (``test_ratio`` times the gate)."""
 
     @property
     def accepted(self) -> bool:
@@ -369,12 +418,16 @@ class Ekf:
         if p0_N is None:
             self._p0[2] = -params.landed_height_m
         self._gate = {s: float(chi2.ppf(getattr(params, f"{s}_gate_probability"), d))
-                      for s, d in (("flow", 2), ("range", 1), ("baro", 1), ("mag", 1))}
+                      for s, d in (("flow", 2), ("range", 1), ("baro", 1), ("mag", 1), ("radar_velocity", 3))}
+        self._R_BR = quat_to_R(np.asarray(params.radar_q_BR_xyzw, float))
+        self._l_BR = np.asarray(params.radar_pos_B_m, float)
         n_hist = int(math.ceil(params.history_s * 250.0)) + 8
         self._h_t = np.full(n_hist, -np.inf)
         self._h_p = np.zeros((n_hist, 3))
         self._h_v = np.zeros((n_hist, 3))
         self._h_q = np.tile([0.0, 0.0, 0.0, 1.0], (n_hist, 1))
+        self._h_w = np.zeros((n_hist, 3))  # raw gyro at each buffered state (the radar's lever arm)
+        self._w_m = np.zeros(3)
         self._h_i = 0
         self._Phi = np.eye(N_ERR)  # the prediction's transition matrix, reused (see predict)
         self._psd: tuple[EkfParams, np.ndarray] | None = None
@@ -407,6 +460,10 @@ class Ekf:
         self.aligned = False
         self.landed = True
         self._align_acc: list[np.ndarray] = []
+        self._align_gyro: list[np.ndarray] = []
+        self._t_align0: float | None = None
+        self._t_rv = -np.inf
+        self._w_m = np.zeros(3)
         self._mag_B: np.ndarray | None = None
         self._baro_offset_m: float | None = None
         self._t_flow = -np.inf
@@ -439,7 +496,7 @@ class Ekf:
         if not (np.all(np.isfinite(w_m)) and np.all(np.isfinite(f_m)) and math.isfinite(t_s)):
             raise EkfError(f"IMU sample at t={t_s} is not finite: gyro {w_m}, accel {f_m}")
         if not self.aligned:
-            self._align(t_s, f_m)
+            self._align(t_s, w_m, f_m)
             return
         dt = t_s - self.t_s
         if dt <= 0:
@@ -465,17 +522,28 @@ class Ekf:
         P[_DIAG] += self._noise_psd() * dt
         self.P = 0.5 * (P + P.T)
         self.t_s = float(t_s)
+        self._w_m = w_m
         self._push_history()
         if self.landed and self.t_s - self._t_last_pseudo >= 0.1:
             self._t_last_pseudo = self.t_s
             self._fuse_landed()
 
-    def _align(self, t_s: float, f_m: np.ndarray) -> None:
+    def _align(self, t_s: float, w_m: np.ndarray, f_m: np.ndarray) -> None:
+        p = self.params
         self._align_acc.append(f_m)
+        self._align_gyro.append(w_m)
         self.t_s = float(t_s)
-        if len(self._align_acc) < self.params.align_samples:
+        self._w_m = w_m
+        if self._t_align0 is None:
+            self._t_align0 = float(t_s)
+        if p.align_duration_s > 0:
+            if t_s - self._t_align0 < p.align_duration_s:
+                return
+        elif len(self._align_acc) < p.align_samples:
             return
         f = np.mean(self._align_acc, axis=0)
+        if p.align_gyro_bias:
+            self.b_g = np.mean(self._align_gyro, axis=0)
         roll = math.atan2(-f[1], -f[2])
         pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
         yaw = 0.0
@@ -493,17 +561,26 @@ class Ekf:
         self._h_p[i] = self.p_N
         self._h_v[i] = self.v_N
         self._h_q[i] = self.q_NB
+        self._h_w[i] = self._w_m
         self._h_i = (i + 1) % self._h_t.shape[0]
 
     def _state_at(self, t_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Buffered nominal ``(p, v, q)`` nearest ``t_m``; None if older than the history."""
-        if t_m >= self.t_s:
+        k = self._history_index(t_m)
+        if k is None:
+            return None
+        if k < 0:
             return self.p_N, self.v_N, self.q_NB
+        return self._h_p[k], self._h_v[k], self._h_q[k]
+
+    def _history_index(self, t_m: float) -> int | None:
+        """Index of the buffered state nearest ``t_m``, -1 for the current state, None if too old."""
+        if t_m >= self.t_s:
+            return -1
         valid = np.isfinite(self._h_t)
         if not np.any(valid) or t_m < np.min(self._h_t[valid]) - 0.01:
             return None
-        k = int(np.argmin(np.where(valid, np.abs(self._h_t - t_m), np.inf)))
-        return self._h_p[k], self._h_v[k], self._h_q[k]
+        return int(np.argmin(np.where(valid, np.abs(self._h_t - t_m), np.inf)))
 
     # ---------------------------------------------------------------- update core
     def _update(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray, gate: float) -> tuple[bool, np.ndarray, float]:
@@ -537,9 +614,10 @@ class Ekf:
         self._h_q = hq / np.linalg.norm(hq, axis=1, keepdims=True)
 
     def _result(self, sensor: str, t: float, status: FusionStatus, y=None, s=None, ratio=float("nan")) -> FusionResult:
+        gate = self._gate.get(sensor, float("nan"))
         r = FusionResult(sensor, float(t), status,
                          np.zeros(0) if y is None else np.asarray(y, float),
-                         np.zeros(0) if s is None else np.asarray(s, float), float(ratio))
+                         np.zeros(0) if s is None else np.asarray(s, float), float(ratio), float(ratio) * gate)
         self.last[sensor] = r
         return r
 
@@ -601,6 +679,44 @@ class Ekf:
         if self._t_flow_reject_start is None:
             self._t_flow_reject_start = t_m
         return self._result("flow", t_m, FusionStatus.REJECTED_GATE, y, s, ratio)
+
+    def fuse_radar_velocity(self, meas: RadarVelocityMeasurement) -> FusionResult:
+        """Fuse the radar's 3-D ego-velocity (radar frame) at its time (see the module doc).
+
+        A gated scan is ``REJECTED_GATE`` and counted by the caller; nothing resets on it.
+        """
+        p = self.params
+        sensor = "radar_velocity"
+        t_m = float(meas.t_s) + p.radar_velocity_time_offset_s
+        if not self.aligned:
+            return self._result(sensor, t_m, FusionStatus.NOT_ALIGNED)
+        z = np.asarray(meas.v_R_m_s, float).reshape(-1)
+        C = np.asarray(meas.covariance_m2_s2, float)
+        if (not meas.valid or z.shape != (3,) or C.shape != (3, 3) or not np.all(np.isfinite(z))
+                or not np.all(np.isfinite(C)) or not math.isfinite(t_m)):
+            return self._result(sensor, t_m, FusionStatus.INVALID)
+        k = self._history_index(t_m)
+        if k is None:
+            return self._result(sensor, t_m, FusionStatus.TOO_OLD)
+        if k < 0:
+            v_m, q_m, w_m = self.v_N, self.q_NB, self._w_m
+        else:
+            v_m, q_m, w_m = self._h_v[k], self._h_q[k], self._h_w[k]
+        R = quat_to_R(q_m)
+        R_RB = self._R_BR.T
+        v_B = R.T @ v_m
+        w = w_m - self.b_g
+        y = z - R_RB @ (v_B + np.cross(w, self._l_BR))
+        H = np.zeros((3, N_ERR))
+        H[:, _V] = R_RB @ R.T
+        H[:, _TH] = R_RB @ _skew(v_B)
+        H[:, _BG] = R_RB @ _skew(self._l_BR)
+        Rm = 0.5 * (C + C.T) + np.eye(3) * (p.radar_velocity_noise_m_s**2 + (p.radar_velocity_noise_rel * float(z @ z) ** 0.5) ** 2)
+        ok, s, ratio = self._update(y, H, Rm, self._gate[sensor])
+        if ok:
+            self._t_rv = t_m
+            return self._result(sensor, t_m, FusionStatus.FUSED, y, s, ratio)
+        return self._result(sensor, t_m, FusionStatus.REJECTED_GATE, y, s, ratio)
 
     def _reset_horizontal_velocity(self, v_B_xy: np.ndarray, R: np.ndarray, var_xy: np.ndarray) -> None:
         """Set the horizontal velocity from a body-frame measurement (vertical kept)."""
@@ -714,6 +830,8 @@ class Ekf:
         if not self.aligned:
             return False, False, False, "not aligned"
         flow_ok = self.t_s - self._t_flow <= p.flow_timeout_s
+        if math.isfinite(self._t_rv):  # radar-velocity aiding: it stands in for flow as the velocity aid
+            flow_ok = flow_ok or self.t_s - self._t_rv <= p.radar_velocity_timeout_s
         range_ok = self.t_s - self._t_range <= p.range_timeout_s
         if not (np.all(np.isfinite(self.P)) and np.all(np.isfinite(self.v_N)) and np.all(np.isfinite(self.p_N))):
             return False, flow_ok, range_ok, "not finite"

@@ -247,6 +247,10 @@ def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str,
         for t in (radar_topic, imu_topic):
             if t not in topics:
                 raise RealDataError(f"{path.name}: no topic {t!r}; topics: {sorted(topics)}")
+        for t, want in ((radar_topic, "sensor_msgs/msg/PointCloud2"), (imu_topic, "sensor_msgs/msg/Imu")):
+            got = sorted({c.msgtype for c in reader.connections if c.topic == t})
+            if got != [want]:
+                raise RealDataError(f"{path.name}: topic {t!r} is {', '.join(got)}, expected {want}")
         wanted = [c for c in reader.connections if c.topic in {radar_topic, imu_topic, trigger_topic}]
         for conn, t_ns, raw in reader.messages(connections=wanted):
             msg = reader.deserialize(raw, conn.msgtype)

@@ -25,7 +25,8 @@ def _demo(realdata):
 @pytest.mark.slow  # ~10 s: 8270 IMU steps of the Python EKF
 def test_demo_bag_embedded_end_to_end(realdata, tmp_path):
     """The acceptance run: velocity timeline, inlier ratios, report; no ground truth in that bag."""
-    res = replay(_demo(realdata), ekf="embedded", out=tmp_path)
+    # the flow form (the default here is radar velocity: tests/test_replay_field_ekf.py)
+    res = replay(_demo(realdata), ekf="embedded", out=tmp_path, config=ReplayConfig(aiding="flow"))
     assert res["n_scans"] == 412 and res["n_imu"] == 8270 and res["source"] == "field_log"
     assert "velocity_error_stats" not in res and "altitude" not in res  # no truth, no ADC
     assert res["valid_fraction"] > 0.9  # every scan of this bag gives a valid estimate today
@@ -153,7 +154,8 @@ def test_ros2_field_bag_with_yaml_map(tmp_path, rng):
             wr.write(cp, int(t * 1e9), store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
     fmap = tmp_path / "map.yaml"
     fmap.write_text("topic_imu: /rig/imu\ntopic_radar_scan: /rig/radar\nl_b_r_x: 0.1\nl_b_r_y: 0.0\nl_b_r_z: 0.0\n"
-                    "q_b_r_x: 0\nq_b_r_y: 0\nq_b_r_z: 0\nq_b_r_w: 1\nimu_axes: flu\n")
+                    "q_b_r_x: 0\nq_b_r_y: 0\nq_b_r_z: 0\nq_b_r_w: 1\nimu_axes: flu\n"
+                    "extrinsics_axes: cloud\n")  # identity from the cloud's own axes, not rio's
     run = read_field_log(bag, fmap)
     np.testing.assert_allclose(run.accel_B_m_s2[0], [0, 0, -G], atol=1e-5)  # FLU +g up -> FRD -g
     np.testing.assert_allclose(run.gyro_B_rad_s[0], [0.01, -0.02, -0.03], atol=1e-7)

@@ -6,7 +6,11 @@
   histogram (Fig. 9); without truth, the velocity timeline and the inlier ratios;
 - the point-cloud error distribution (Fig. 11) and the Table III statistics;
 - the acceptance timeline of the synthetic array;
-- the log's issues (truncation, unknown types, time disorder) with counts.
+- the log's issues (truncation, unknown types, time disorder) with counts;
+- the EKF (radar-inertial researchers' checks): top view of the estimated path, the three body
+  velocities against the radar, the innovations of the radar update with their 3-sigma bounds,
+  its NIS against the chi-square band, the bias states with their 1-sigma, the fusion counts per
+  aiding source (fused / gated / invalid / resets), the consistency figures and the parameters used.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,8 @@ from harness.outputs.jsonio import jsonable as _jsonable
 
 __all__ = ["write_report", "REPORT_FIGURES"]
 
-REPORT_FIGURES = ("altitude", "velocity", "velocity_error_hist", "inlier_ratio", "point_cloud_error", "sar_acceptance")
+REPORT_FIGURES = ("path_top", "velocity", "innovations", "nis", "biases", "velocity_error_hist", "inlier_ratio",
+                  "altitude", "point_cloud_error", "sar_acceptance")
 """Figure names (PNG stems) a report can hold."""
 
 
@@ -60,9 +66,10 @@ def _figures(result: dict, out: Path) -> dict[str, Path]:
         vb = _arr2(vel["v_B_radar_m_s"])
         ve = _arr2(vel.get("v_B_ekf_m_s", []))
         vt = _arr2(vel["v_B_truth_m_s"]) if "v_B_truth_m_s" in vel else None
+        tv = _arr(vel["t_valid_s"]) if "t_valid_s" in vel else t
         fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
         for i, ax in enumerate(axs):
-            ax.plot(t, vb[:, i], ".", ms=3, label="radar")
+            ax.plot(tv, vb[:, i], ".", ms=3, label="radar (at its validity time)")
             if ve.shape[0] == t.size:
                 ax.plot(t, ve[:, i], "-", lw=1, label="EKF")
             if vt is not None:
@@ -91,6 +98,7 @@ def _figures(result: dict, out: Path) -> dict[str, Path]:
             ax.legend(fontsize=8)
             ax.set_title("Velocity error (Fig. 9)")
             figs["velocity_error_hist"] = _save(fig, out / "velocity_error_hist.png")
+    figs.update(_ekf_figures(plt, result, out))
     alt = result.get("altitude")
     if alt and alt["t_s"]:
         fig, ax = plt.subplots(figsize=(8, 3))
@@ -126,6 +134,100 @@ def _figures(result: dict, out: Path) -> dict[str, Path]:
     return figs
 
 
+def _ekf_figures(plt, result: dict, out: Path) -> dict[str, Path]:
+    """Path (top view), innovations with 3-sigma, NIS against chi-square, bias states."""
+    figs: dict[str, Path] = {}
+    ekf = result.get("ekf") or {}
+    p = _arr2(ekf.get("p_N_m", []))
+    if p.shape[0]:
+        fig, ax = plt.subplots(figsize=(5.5, 5.5))
+        ax.plot(p[:, 1], p[:, 0], "-", lw=1, label="EKF")
+        if "p_N_truth_m" in ekf:
+            pt = _arr2(ekf["p_N_truth_m"])
+            ax.plot(pt[:, 1], pt[:, 0], "k-", lw=1, label="truth")
+        ax.plot(p[0, 1], p[0, 0], "go", ms=5, label="start")
+        ax.plot(p[-1, 1], p[-1, 0], "rs", ms=5, label="end")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=8)
+        ax.set_title("Estimated path, top view (NED; yaw from the start)")
+        figs["path_top"] = _save(fig, out / "path_top.png")
+    tl = (result.get("fusion_timeline") or {})
+    src = "radar_velocity" if "radar_velocity" in tl else ("flow" if "flow" in tl else None)
+    if src is not None:
+        f = tl[src]
+        dof = (result.get("fusion", {}).get(src) or {}).get("dof", 3 if src == "radar_velocity" else 2)
+        t = _arr(f["t_s"])
+        st = np.array(f["status"])
+        y = np.array([v if len(v) == dof else [np.nan] * dof for v in f["innovation"]], float).reshape(-1, dof)
+        s = np.array([v if len(v) == dof else [np.nan] * dof for v in f["innovation_var"]], float).reshape(-1, dof)
+        fused = st == "fused"
+        gated = st == "rejected_gate"
+        axes = "xyz" if src == "radar_velocity" else "xy"
+        fig, axs = plt.subplots(dof, 1, figsize=(8, 1.9 * dof + 0.6), sharex=True)
+        for i, ax in enumerate(np.atleast_1d(axs)):
+            sig3 = 3 * np.sqrt(s[:, i])
+            ax.fill_between(t, -sig3, sig3, color="tab:blue", alpha=0.2, lw=0, label="±3σ (√S)")
+            ax.plot(t[fused], y[fused, i], ".", ms=3, color="tab:blue", label="fused")
+            if gated.any():
+                ax.plot(t[gated], y[gated, i], "x", ms=4, color="tab:red", label="gated")
+            ax.set_ylabel(f"{axes[i]} [m/s]")
+        np.atleast_1d(axs)[0].legend(loc="upper right", fontsize=7, ncol=3)
+        np.atleast_1d(axs)[0].set_title(f"{src} innovations (radar frame)" if src == "radar_velocity"
+                                        else "flow innovations (body velocity)")
+        np.atleast_1d(axs)[-1].set_xlabel("t [s]")
+        figs["innovations"] = _save(fig, out / "innovations.png")
+        nis = _arr(f["nis"])
+        fs = result.get("fusion", {}).get(src, {})
+        fig, ax = plt.subplots(figsize=(8, 2.8))
+        ok = np.isfinite(nis)
+        ax.semilogy(t[ok & fused], np.maximum(nis[ok & fused], 1e-4), ".", ms=3, label="fused")
+        if gated.any():
+            ax.semilogy(t[ok & gated], nis[ok & gated], "x", ms=4, color="tab:red", label="gated")
+        band = fs.get("nis_band_95")
+        if band:
+            ax.axhspan(band[0], band[1], color="tab:green", alpha=0.15, label=f"χ²({dof}) 95 %")
+        ax.axhline(dof, color="k", lw=0.8, ls="--", label=f"E = {dof}")
+        if math.isfinite(fs.get("nis_mean", float("nan"))):
+            ax.axhline(fs["nis_mean"], color="tab:orange", lw=1, label=f"mean {fs['nis_mean']:.2f}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("NIS")
+        ax.legend(fontsize=7, ncol=5, loc="lower right")
+        ax.set_title(f"{src} NIS against its chi-square band")
+        figs["nis"] = _save(fig, out / "nis.png")
+    if "gyro_bias_B_rad_s" in ekf and ekf.get("t_s"):
+        t = _arr(ekf["t_s"])
+        fig, axs = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+        for ax, key, unit in ((axs[0], "gyro_bias", "rad/s"), (axs[1], "accel_bias", "m/s²")):
+            b = _arr2(ekf[f"{key}_B_{'rad_s' if key == 'gyro_bias' else 'm_s2'}"])
+            sd = _arr2(ekf[f"{key}_std_{'rad_s' if key == 'gyro_bias' else 'm_s2'}"])
+            for i in range(3):
+                ax.plot(t, b[:, i], lw=1, label="xyz"[i])
+                ax.fill_between(t, b[:, i] - sd[:, i], b[:, i] + sd[:, i], alpha=0.15, lw=0)
+            ax.set_ylabel(f"{key.replace('_', ' ')} [{unit}]")
+        axs[0].legend(fontsize=8, ncol=3)
+        axs[0].set_title("Bias states (body FRD) with ±1σ")
+        axs[-1].set_xlabel("t [s]")
+        figs["biases"] = _save(fig, out / "biases.png")
+    return figs
+
+
+def _counts_table(fusion: dict) -> str:
+    head = ("<tr><th>source</th><th>fused</th><th>gated</th><th>invalid</th><th>resets</th><th>other</th>"
+            "<th>fused / valid</th><th>NIS mean (dof)</th><th>95 % band of the mean</th></tr>")
+    rows = ""
+    for name, f in fusion.items():
+        c = f["counts"]
+        other = ", ".join(f"{k} {v}" for k, v in c.items() if k not in ("fused", "gated", "invalid", "resets"))
+        band = f.get("nis_mean_band_95") or []
+        rows += (f"<tr><th>{html.escape(name)}</th><td>{c['fused']}</td><td>{c['gated']}</td><td>{c['invalid']}</td>"
+                 f"<td>{c['resets']}</td><td>{html.escape(other)}</td><td>{f['fused_fraction_of_valid']:.3f}</td>"
+                 f"<td>{f['nis_mean']:.3g} ({f['dof']})</td>"
+                 f"<td>{' - '.join(f'{b:.3g}' for b in band)}</td></tr>")
+    return f"<h3>Fusion per aiding source</h3><table>{head}{rows}</table>"
+
+
 def _table(title: str, rows: dict[str, dict]) -> str:
     cols = ["n", "mean", "std", "rmse", "median_abs", "max_abs"]
     head = "".join(f"<th>{c}</th>" for c in cols)
@@ -151,6 +253,16 @@ def _html(result: dict, figs: dict[str, Path]) -> str:
                      f"mean {ir.get('mean', float('nan')):.3f}, median {ir.get('median', float('nan')):.3f}, "
                      f"10th percentile {ir.get('p10', float('nan')):.3f}. EKF flow fusion: "
                      f"{html.escape(json.dumps(result.get('ekf', {}).get('flow_status', {})))}.</p>")
+    if result.get("fusion"):
+        parts.append(f"<p>Aiding: <b>{html.escape(str(result.get('aiding', '')))}</b>.</p>" + _counts_table(result["fusion"]))
+    con = result.get("consistency") or {}
+    if con.get("moving_window_s"):
+        w = con["moving_window_s"]
+        txt = ", ".join(f"{k} {v:.3f}" for k, v in (con.get("prior_rms_m_s") or {}).items())
+        snap = ", ".join(f"{k} {v:.3f}" for k, v in (con.get("snapshot_rms_m_s") or {}).items())
+        parts.append(f"<h3>Consistency over the moving part ({w[0]:.1f} - {w[1]:.1f} s)</h3><p>RMS of the EKF's "
+                     f"predicted radar velocity less the radar's, body axes [m/s]: {txt or 'n/a'}; EKF body velocity at "
+                     f"the scan's arrival less the radar's: {snap or 'n/a'}; NaN-free: {con.get('nan_free')}.</p>")
     if "velocity_error_stats" in result:
         parts.append(_table("Radar velocity error vs truth [m/s] (body FRD)", result["velocity_error_stats"]))
     if "odometry_errors" in result:
@@ -170,6 +282,10 @@ def _html(result: dict, figs: dict[str, Path]) -> str:
             b64 = base64.b64encode(figs[name].read_bytes()).decode()
             parts.append(f"<figure id='fig-{name}'><img alt='{name}' src='data:image/png;base64,{b64}'/>"
                          f"<figcaption>{name}</figcaption></figure>")
+    if result.get("parameters"):
+        parts.append("<h2>Parameters used</h2><details><summary>aiding, solver, EKF, IMU noise of the still "
+                     "second</summary><pre>" + html.escape(json.dumps(_jsonable(result["parameters"]), indent=1))
+                     + "</pre></details>")
     style = ("body{font-family:sans-serif;max-width:960px;margin:auto}table{border-collapse:collapse}"
              "td,th{border:1px solid #999;padding:2px 6px;text-align:right}img{max-width:100%}")
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>uavsar replay report</title>"

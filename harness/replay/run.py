@@ -314,7 +314,7 @@ def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray |
         status = np.array(f["status"])
         tested = np.isin(status, ["fused", "rejected_gate"]) & np.isfinite(nis)
         n_valid = int(sum(v for k, v in st.items() if k not in ("invalid", "low_quality", "out_of_range")))
-        fused = st.get("fused", 0) + st.get("reset", 0)
+        fused = st.get("fused", 0) + st.get("reset", 0) + st.get("initialised", 0)
         band1 = [float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))]
         n = int(tested.sum())
         rec = {

@@ -346,6 +346,9 @@ class FusionStatus(str, Enum):
     OUT_OF_RANGE = "out_of_range"
     TOO_OLD = "too_old"
     NOT_ALIGNED = "not_aligned"
+    INITIALISED = "initialised"
+    """The first radar velocity after alignment set the velocity state (not a reset: nothing was
+    estimated yet)."""
 
 
 @dataclass(frozen=True)
@@ -462,7 +465,7 @@ class Ekf:
         self._align_acc: list[np.ndarray] = []
         self._align_gyro: list[np.ndarray] = []
         self._t_align0: float | None = None
-        self._t_rv = -np.inf
+        self._t_rv = -np.inf  # last fused radar velocity; -inf: the velocity is not initialised yet
         self._w_m = np.zeros(3)
         self._mag_B: np.ndarray | None = None
         self._baro_offset_m: float | None = None
@@ -683,7 +686,8 @@ class Ekf:
     def fuse_radar_velocity(self, meas: RadarVelocityMeasurement) -> FusionResult:
         """Fuse the radar's 3-D ego-velocity (radar frame) at its time (see the module doc).
 
-        A gated scan is ``REJECTED_GATE`` and counted by the caller; nothing resets on it.
+        A gated scan is ``REJECTED_GATE`` and counted by the caller; nothing resets on it. The first
+        valid scan after alignment initialises the velocity (``INITIALISED``).
         """
         p = self.params
         sensor = "radar_velocity"
@@ -712,6 +716,17 @@ class Ekf:
         H[:, _TH] = R_RB @ _skew(v_B)
         H[:, _BG] = R_RB @ _skew(self._l_BR)
         Rm = 0.5 * (C + C.T) + np.eye(3) * (p.radar_velocity_noise_m_s**2 + (p.radar_velocity_noise_rel * float(z @ z) ** 0.5) ** 2)
+        if not math.isfinite(self._t_rv):
+            # the first scan sets the velocity (the rig may be moving when the filter starts)
+            R_NR = R @ self._R_BR
+            dv = R_NR @ z - R @ np.cross(w, self._l_BR) - v_m
+            self.v_N = self.v_N + dv
+            self._h_v += dv
+            self.P[_V, :] = 0.0
+            self.P[:, _V] = 0.0
+            self.P[_V, _V] = R_NR @ Rm @ R_NR.T
+            self._t_rv = t_m
+            return self._result(sensor, t_m, FusionStatus.INITIALISED, y, np.diag(Rm))
         ok, s, ratio = self._update(y, H, Rm, self._gate[sensor])
         if ok:
             self._t_rv = t_m

@@ -158,3 +158,48 @@ def test_alignment_at_rest_and_bad_input():
         ekf.predict(1.0, np.array([np.nan, 0, 0]), np.zeros(3))
     with pytest.raises(EkfError, match="flow_quality_min"):
         EkfParams(flow_quality_min=300)
+
+
+def test_radar_velocity_update_tilted_platform_forward_radar_recovers_velocity_and_gyro_bias():
+    """Truth in the loop: a platform rolled 20 deg and pitched -10 deg moving at constant velocity,
+    a forward radar with a lever arm and a yawed mount, a gyro bias of 0.01 rad/s on x and y. The
+    alignment (gravity over the first second) gets the tilt; the radar-velocity update keeps the
+    velocity and makes the gyro bias observable through the tilt it would otherwise integrate."""
+    from scipy.spatial.transform import Rotation
+
+    from harness.autopilots.embedded.ekf import Ekf, EkfParams, FusionStatus
+    from uavsar.measurements import RadarVelocityMeasurement
+
+    rng = np.random.default_rng(3)
+    R_NB = Rotation.from_euler("xyz", [20, -10, 35], degrees=True).as_matrix()
+    R_BR = Rotation.from_euler("z", 30, degrees=True).as_matrix()  # radar forward, yawed 30 deg
+    l_BR = np.array([0.1, 0.05, -0.05])
+    v_N = np.array([0.5, -0.3, 0.1])  # constant: the IMU sees only gravity, the first scan sets the velocity
+    b_g = np.array([0.01, -0.01, 0.0])
+    params = EkfParams(radar_pos_B_m=tuple(l_BR), radar_q_BR_xyzw=tuple(Rotation.from_matrix(R_BR).as_quat()),
+                       align_duration_s=1.0, align_gyro_bias=False, init_gyro_bias_std_rad_s=0.02,
+                       radar_velocity_noise_m_s=0.02)
+    ekf = Ekf(params, p0_N=np.zeros(3))
+    ekf.set_landed(False)
+    statuses = []
+    for k in range(200 * 40):
+        t = k / 200
+        f_B = R_NB.T @ np.array([0.0, 0.0, -G]) + rng.normal(0, 0.02, 3)
+        ekf.predict(t, b_g + rng.normal(0, 0.002, 3), f_B)
+        if k % 20 == 0 and t > 1.1:
+            z = R_BR.T @ (R_NB.T @ v_N) + rng.normal(0, 0.02, 3)
+            r = ekf.fuse_radar_velocity(RadarVelocityMeasurement(t, z, np.eye(3) * 1e-4, True))
+            statuses.append(r.status)
+    # 0.02 m/s radar noise at 10 Hz with a well-estimated bias: the velocity is good to ~0.02 m/s;
+    # 0.05 leaves margin for the slow tilt-bias coupling
+    # yaw is unobserved (no magnetometer): compare in the body, and the tilt (gravity's direction)
+    R_est = ekf.snapshot().R_NB
+    np.testing.assert_allclose(R_est.T @ ekf.v_N, R_NB.T @ v_N, atol=0.05)
+    np.testing.assert_allclose(R_est.T[:, 2], R_NB.T[:, 2], atol=0.01)  # 0.6 deg
+    # the tilt axes' gyro bias (x, y) is observed only through the tilt it integrates (a constant
+    # velocity, no rotation: the weakest case); after 38 s the filter has taken at least half of it
+    # out (measured: error 0.0048 of the initial 0.0141 rad/s), yaw's is not asserted
+    assert np.linalg.norm(ekf.b_g[:2] - b_g[:2]) < 0.5 * np.linalg.norm(b_g[:2])
+    assert statuses[0] is FusionStatus.INITIALISED
+    assert sum(s is FusionStatus.FUSED for s in statuses) >= 0.97 * (len(statuses) - 1)
+    assert FusionStatus.RESET not in statuses

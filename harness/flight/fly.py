@@ -311,6 +311,8 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
         report["status"] = f"simulation failed: {physics.error!r}"
     if recorder is not None:
         recorder.write_sar_windows(report["sar"]["timeline"])
+        if report.get("_maps") is not None:
+            recorder.write_pass_maps(report["_maps"])
         recorder.close()
         report["flight_log"] = str(recorder.path)
     write_outputs(cfg, report, sim, rec)
@@ -381,12 +383,17 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
     sar = sar_windows(rec, sim.config.front_mount, radar, image_fn=das, on_accepted=clouds_fn)
     images = sar.pop("images")
     imaging = {"accepted_windows_imaged": len(images), "beamformer": "das"}
-    clouds = []
+    clouds, maps = [], None
     if clouds_fn is None:
         imaging["pointcloud"] = {"skipped": pc_note}
+        imaging["map"] = {"skipped": pc_note}
     else:
+        from harness.flight.mapping import pass_maps
+
         imaging["pointcloud"], clouds = clouds_fn.evaluate(rec, sim.scene, sim.start_W, sim.config.front_mount, cfg.seed)
         imaging["pointcloud"]["checkpoint"] = pc_note
+        imaging["map"], maps = pass_maps(rec, clouds_fn.taken, clouds_fn.cfar_points, sim.scene, sim.start_W,
+                                         sim.config.front_mount, cfg.seed)
     report = {
         "mission": cfg.mission,
         "backend": cfg.backend.value,
@@ -408,6 +415,7 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
     }
     report["_images"] = images
     report["_clouds"] = clouds
+    report["_maps"] = maps
     checks = evaluate_checks(report, getattr(mission_mod, "CHECKS", ()))
     if status != "completed":
         checks.insert(0, {"name": "mission completed", "figure": "status", "value": None, "op": "==", "limit": None, "passed": False})
@@ -439,7 +447,8 @@ def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightReco
     out = Path(cfg.out)
     images = report.pop("_images", [])
     clouds = report.pop("_clouds", [])
-    pngs = plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images)
+    maps = report.pop("_maps", None)
+    pngs = plots.all_plots(out, report, sim, rec, images, clouds, n_single=cfg.images, maps=maps)
     report["pngs"] = [str(p.name) for p in pngs]
     from harness.outputs.files import atomic_write_text
     from harness.outputs.jsonio import jsonable

@@ -7,6 +7,8 @@ sent to the autopilot, the front radar's on-chip detections, and the down radar'
 the full 100-loop cube is 300 kB a frame). ``front_adc=True`` also logs the front radar's full
 cubes (144 kB a frame) so the synthetic array can be re-formed from the log.
 
+After the flight: the gate's decision on every window and the pass's maps (`write_pass_maps`).
+
 The writer flushes a chunk every 0.5 s of sim time, so a killed run leaves a readable file.
 """
 
@@ -62,6 +64,16 @@ class FlightLogRecorder:
         for win in timeline:
             self.writer.write_sar_window(win["t0_s"], win["accepted"], ",".join(win["reasons"]), t_start_s=win["t0_s"],
                                          t_end_s=win["t0_s"] + 0.5, n_frames=5)
+
+    def write_pass_maps(self, maps) -> None:
+        """The pass's occupancy grids (`harness.flight.mapping.PassMaps`) on ``/map/unet``,
+        ``/map/cfar`` and ``/map/lidar`` (nav_msgs/OccupancyGrid, world frame), stamped at the last
+        window's start."""
+        g = maps.geometry
+        lidar = np.where(maps.lidar_XY, 100, -1).astype(np.int8).T
+        for topic, occ in ((Topic.MAP_UNET, maps.unet.ros_occupancy_YX()), (Topic.MAP_CFAR, maps.cfar.ros_occupancy_YX()),
+                           (Topic.MAP_LIDAR, lidar)):
+            self.writer.write_occupancy_grid(topic, maps.t_s, occ, g.resolution_m, (g.x0_m, g.y0_m))
 
     def close(self) -> None:
         self.writer.close()

@@ -157,7 +157,40 @@ def point_clouds(path: Path, report: dict, clouds, n: int = 4) -> Path:
     return path
 
 
-def all_plots(out: Path, report: dict, sim, rec, images, clouds=(), n_single: int = 8) -> list[Path]:
+def pass_maps_png(path: Path, report: dict, maps, scene=None) -> Path:
+    """The pass's occupancy grids (U-Net, CFAR; probability, occupied cells outlined) beside the lidar's
+    map, the windows' image origins as the autopilot placed them, world frame."""
+    g = maps.geometry
+    ext = (g.x0_m, g.x0_m + g.n_x * g.resolution_m, g.y0_m, g.y0_m + g.n_y * g.resolution_m)
+    fig_map = report["imaging"].get("map", {})
+    panels = (("U-Net", maps.unet.probabilities(), maps.unet.occupied(), fig_map.get("unet", {})),
+              ("CFAR baseline", maps.cfar.probabilities(), maps.cfar.occupied(), fig_map.get("cfar", {})),
+              ("lidar (true poses)", maps.lidar_XY.astype(float), maps.lidar_XY, None))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.4), dpi=100)
+    for ax, (name, prob, occ, s) in zip(axes, panels):
+        shown = np.where(maps.unet.touched_XY | maps.cfar.touched_XY | maps.lidar_XY, prob, np.nan)
+        ax.imshow(shown.T, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1, interpolation="nearest")
+        i, j = np.nonzero(occ)
+        ax.scatter(g.x0_m + (i + 0.5) * g.resolution_m, g.y0_m + (j + 0.5) * g.resolution_m, s=3,
+                   color="tab:red" if s is not None else "tab:blue", marker="s", lw=0)
+        if scene is not None:
+            for wall in scene.walls:
+                ax.plot([wall.p0_xy[0], wall.p1_xy[0]], [wall.p0_xy[1], wall.p1_xy[1]], color="tab:green", lw=0.8, alpha=0.6)
+        ax.plot(maps.sensors_W2[:, 0], maps.sensors_W2[:, 1], ".", color="tab:orange", ms=3)
+        ax.set_aspect("equal")
+        ax.set_xlabel("world x [m]")
+        title = name if not s else (f"{name}: precision {s['precision']:.2f}, recall {s['recall']:.2f}\n"
+                                    f"({s['occupied_cells']} occupied cells; every look: {s['precision_single_looks']:.2f} / "
+                                    f"{s['recall_single_looks']:.2f})")
+        ax.set_title(title, fontsize=9)
+    axes[0].set_ylabel("world y [m]")
+    fig.suptitle(f"map of the pass: {fig_map.get('windows', 0)} windows, {g.resolution_m:.1f} m cells, autopilot poses "
+                 f"(orange); occupied cells red, lidar's blue; scene walls green", fontsize=9)
+    save_figure(fig, path)
+    return path
+
+
+def all_plots(out: Path, report: dict, sim, rec, images, clouds=(), n_single: int = 8, maps=None) -> list[Path]:
     """Every PNG of a flight; ``images``: every accepted window's (the first ``n_single`` also drawn alone)."""
     out = Path(out)
     paths = [top_view(out / "top_view.png", sim, rec), velocity_altitude(out / "velocity_altitude.png", rec),
@@ -167,4 +200,6 @@ def all_plots(out: Path, report: dict, sim, rec, images, clouds=(), n_single: in
         paths.append(window_mosaic(out / "sar_windows_all.png", images))
     if clouds:
         paths.append(point_clouds(out / "point_clouds.png", report, clouds))
+    if maps is not None:
+        paths.append(pass_maps_png(out / "pass_map.png", report, maps, sim.scene))
     return paths

@@ -65,14 +65,24 @@ class FlightPointClouds:
         self.spacing_s, self.max_windows = float(spacing_s), int(max_windows)
         self._bp = Backprojection()
         self._taken: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # t0, input, points, origin_R
+        self.cfar_points: list[np.ndarray] = []
+        """The CFAR baseline's points of each window taken (`uavsar.pointcloud.detector.cfar_points`)."""
 
     def __call__(self, t0_s: float, aperture) -> None:
         from uavsar.sar.imaging import model_input
 
         if self._taken and t0_s - self._taken[-1][0] < self.spacing_s - 1e-9:
             return
+        from uavsar.pointcloud.detector import cfar_points
+
         x = model_input(self._bp(aperture), self.radar)
         self._taken.append((float(t0_s), x, self.model.points(x), np.asarray(aperture.origin_R, float).copy()))
+        self.cfar_points.append(cfar_points(x))
+
+    @property
+    def taken(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+        """Every window taken: ``(t0_s, model input, U-Net points (P, 2), image origin in the radar frame (3,))``."""
+        return list(self._taken)
 
     def evaluate(self, rec: FlightRecord, scene, start_W: np.ndarray, mount: Mount, seed: int) -> tuple[dict, list[WindowCloud]]:
         """Figures over the windows taken (``windows`` 0 and no distances when none) and the windows."""

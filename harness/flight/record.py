@@ -99,3 +99,9 @@ def truth_pose_at(rec: FlightRecord, t_s: np.ndarray) -> tuple[np.ndarray, np.nd
     """The true position (NED) and attitude quaternion (x, y, z, w) at times ``t_s``."""
     A = rec.arrays()
     return _at(A["truth_t"], A["truth_p"], A["truth_q"], t_s)
+
+
+def estimate_pose_at(rec: FlightRecord, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The autopilot's position (NED, its own local frame) and attitude quaternion (x, y, z, w) at ``t_s``."""
+    A = rec.arrays()
+    return _at(A["est_t"], A["est_p"], A["est_q"], t_s)

@@ -31,6 +31,7 @@ from harness.logs.schema import (
     ImuRecord,
     LogError,
     MsgType,
+    OccupancyGridRecord,
     OdometryRecord,
     PointsRecord,
     RangeRecord,
@@ -176,6 +177,14 @@ def _to_record(topic: str, msgtype: str, t_s: float, msg) -> Record | None:
         rows = np.asarray(msg.data, np.uint8).reshape(msg.height, msg.step)[:, : 4 * msg.width]
         img = np.ascontiguousarray(rows).view(dt).reshape(msg.height, msg.width).astype(np.float32)
         return ImageRecord(topic, t_s, img, str(msg.header.frame_id))
+    if msgtype == MsgType.OCCUPANCY_GRID.value:
+        w, h = int(msg.info.width), int(msg.info.height)
+        data = np.asarray(msg.data, dtype=np.int8)
+        if data.size != w * h:
+            raise LogError(f"OccupancyGrid data has {data.size} cells, {h} x {w} needs {w * h}")
+        p = msg.info.origin.position
+        return OccupancyGridRecord(topic, t_s, data.reshape(h, w).copy(), float(msg.info.resolution),
+                                   np.array([p.x, p.y], float), str(msg.header.frame_id))
     if msgtype == MsgType.SAR_WINDOW.value:
         return SarWindowRecord(t_s, bool(msg.accepted), str(msg.reason), float(msg.t_start_s), float(msg.t_end_s),
                                int(msg.n_frames))

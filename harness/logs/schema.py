@@ -12,6 +12,9 @@ ROS 2 Humble store; three custom types are registered from the ``.msg`` texts be
   :class:`uavsar.measurements.FlowMeasurement`), with the radar velocity it was made from.
 - ``uavsar_msgs/msg/SarWindow``: the synthetic-array gate's decision on one window.
 
+The map of a pass (``/map/unet``, ``/map/cfar``, ``/map/lidar``) is the standard
+``nav_msgs/msg/OccupancyGrid`` in the scene's world frame (``world_enu``), written once at the end.
+
 Time: every message is stamped with simulation time in nanoseconds (MCAP ``log_time`` and the
 header stamp; ``docs/conventions.md``); wall-clock time goes into ``publish_time``.
 """
@@ -46,6 +49,9 @@ class Topic(str, Enum):
     SAR_IMAGE = "/sar/image"
     SAR_POINTS = "/sar/points"
     SAR_WINDOW = "/sar/window"
+    MAP_UNET = "/map/unet"
+    MAP_CFAR = "/map/cfar"
+    MAP_LIDAR = "/map/lidar"
 
 
 class MsgType(str, Enum):
@@ -59,6 +65,7 @@ class MsgType(str, Enum):
     RADAR_CUBE = "uavsar_msgs/msg/RadarCube"
     OPTICAL_FLOW = "uavsar_msgs/msg/OpticalFlow"
     SAR_WINDOW = "uavsar_msgs/msg/SarWindow"
+    OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 
 
 TOPIC_TYPES: dict[Topic, MsgType] = {
@@ -74,6 +81,9 @@ TOPIC_TYPES: dict[Topic, MsgType] = {
     Topic.SAR_IMAGE: MsgType.IMAGE,
     Topic.SAR_POINTS: MsgType.POINTCLOUD2,
     Topic.SAR_WINDOW: MsgType.SAR_WINDOW,
+    Topic.MAP_UNET: MsgType.OCCUPANCY_GRID,
+    Topic.MAP_CFAR: MsgType.OCCUPANCY_GRID,
+    Topic.MAP_LIDAR: MsgType.OCCUPANCY_GRID,
 }
 """The message type each of our topics carries."""
 
@@ -243,6 +253,20 @@ class SarWindowRecord:
 
 
 @dataclass(frozen=True)
+class OccupancyGridRecord:
+    """A 2-D occupancy grid (nav_msgs/OccupancyGrid): ``occupancy_YX`` int8 (height rows along y,
+    width columns along x; 0..100 percent, -1 unknown), cell side ``resolution_m``, the world
+    position of cell (0, 0)'s corner ``origin_xy_m`` (the map's axes are the frame's, no rotation)."""
+
+    topic: str
+    t_s: float
+    occupancy_YX: np.ndarray
+    resolution_m: float
+    origin_xy_m: np.ndarray
+    frame_id: str
+
+
+@dataclass(frozen=True)
 class UnknownRecord:
     """A message whose type the reader does not know (kept raw, counted in the warnings)."""
 
@@ -253,4 +277,4 @@ class UnknownRecord:
 
 
 Record = (ImuRecord | PointsRecord | AdcRecord | FlowRecord | RangeRecord | OdometryRecord
-          | ImageRecord | SarWindowRecord | UnknownRecord)
+          | ImageRecord | SarWindowRecord | OccupancyGridRecord | UnknownRecord)

@@ -37,6 +37,8 @@ __all__ = ["FlightLogWriter"]
 
 FRAME_BODY = "base_link_frd"
 FRAME_NED = "map_ned"
+FRAME_WORLD = "world_enu"
+"""The scene's world frame (x east, y north, z up; `harness.world.frames`): the pass maps' frame."""
 
 
 def _ns(t_s: float) -> int:
@@ -332,6 +334,31 @@ class FlightLogWriter:
             t_start_s=float(t_start_s), t_end_s=float(t_end_s), n_frames=int(n_frames),
         )
         self._write(Topic.SAR_WINDOW, MsgType.SAR_WINDOW, t_ns, msg)
+
+    def write_occupancy_grid(self, topic: str | Topic, t_s: float, occupancy_YX: np.ndarray, resolution_m: float,
+                             origin_xy_m, *, frame_id: str = FRAME_WORLD) -> None:
+        """nav_msgs/OccupancyGrid: ``occupancy_YX`` (height rows along y, width columns along x) int8,
+        0..100 percent or -1 unknown; cell (0, 0)'s corner at ``origin_xy_m`` in ``frame_id`` (no
+        rotation). ``info.map_load_time`` is the stamp (simulation time)."""
+        t_ns = _ns(t_s)
+        occ = np.asarray(occupancy_YX)
+        if occ.ndim != 2 or occ.size == 0:
+            raise LogError(f"occupancy grid must be 2-D (rows y, cols x), got {occ.shape}")
+        if not np.issubdtype(occ.dtype, np.integer) or occ.min() < -1 or occ.max() > 100:
+            raise LogError("occupancy values must be integers in -1 (unknown) .. 100")
+        o = np.asarray(origin_xy_m, float).reshape(-1)
+        if o.shape != (2,) or not np.all(np.isfinite(o)) or not (math.isfinite(resolution_m) and resolution_m > 0):
+            raise LogError(f"occupancy grid origin must be (x, y) finite and resolution > 0, got {origin_xy_m!r}, {resolution_m!r}")
+        ts = self._store.types
+        stamp = self._header(t_ns, frame_id)
+        info = ts["nav_msgs/msg/MapMetaData"](
+            map_load_time=stamp.stamp, resolution=float(resolution_m), width=int(occ.shape[1]), height=int(occ.shape[0]),
+            origin=ts["geometry_msgs/msg/Pose"](position=ts["geometry_msgs/msg/Point"](x=float(o[0]), y=float(o[1]), z=0.0),
+                                                orientation=self._q(np.array([0.0, 0.0, 0.0, 1.0]))),
+        )
+        msg = ts[MsgType.OCCUPANCY_GRID.value](header=stamp, info=info,
+                                               data=np.ascontiguousarray(occ, dtype=np.int8).reshape(-1))
+        self._write(topic, MsgType.OCCUPANCY_GRID, t_ns, msg)
 
     def write_json_metadata(self, name: str, doc: dict) -> None:
         """A metadata record ``name`` holding ``doc`` as JSON under key ``json``."""

@@ -219,8 +219,8 @@ class OccupancyGrid:
         p, r_p, b_p = p[keep], r_p[keep], b_p[keep]
         first_B = np.full(cfg.n_beams, np.inf)
         np.minimum.at(first_B, np.clip(((b_p + fov) / w).astype(int), 0, cfg.n_beams - 1), r_p)
-        if cfg.empty_beam_free_m is not None:
-            first_B[~np.isfinite(first_B)] = cfg.empty_beam_free_m + cfg.hit_margin_m
+        empty = ~np.isfinite(first_B)
+        first_B[empty] = 0.0 if cfg.empty_beam_free_m is None else cfg.empty_beam_free_m + cfg.hit_margin_m
         # the cells' beams and ranges (only the box the field of view can reach)
         i0, i1, j0, j1 = self._window(s, cfg.max_range_m)
         cx, cy = self._cx[i0:i1, j0:j1] - s[0], self._cy[i0:i1, j0:j1] - s[1]

@@ -32,7 +32,7 @@ def _flow(t: float) -> FlowMeasurement:
 
 
 def _write_all(path: Path, rng: np.random.Generator, n: int = 20) -> dict:
-    truth: dict = {"points": [], "adc": [], "p": [], "img": []}
+    truth: dict = {"points": [], "adc": [], "p": [], "img": [], "map": []}
     with FlightLogWriter(path, flush_period_s=0.3) as w:
         for k in range(n):
             t = 0.1 * k
@@ -59,6 +59,10 @@ def _write_all(path: Path, rng: np.random.Generator, n: int = 20) -> dict:
             w.write_sar_points(t, pts[:4])
             w.write_sar_window(t, accepted=k % 3 == 0, reason="" if k % 3 == 0 else "vx_too_large",
                                t_start_s=t - 1, t_end_s=t, n_frames=10)
+            occ = rng.integers(-1, 101, (4, 7)).astype(np.int8)  # rows y, columns x: not square, so a transpose shows
+            truth["map"].append(occ)
+            for topic in (Topic.MAP_UNET, Topic.MAP_CFAR, Topic.MAP_LIDAR):
+                w.write_occupancy_grid(topic, t, occ, 0.2, (-3.0 + k, 1.5))
     return truth
 
 
@@ -72,6 +76,10 @@ def test_round_trip_every_topic_lossless(tmp_path, rng):
     assert all(len(v) == 20 for v in d.values())
     for k, rec in enumerate(d[Topic.RADAR_FRONT_POINTS.value]):
         np.testing.assert_array_equal(rec.points_N5, truth["points"][k].astype(np.float64))  # float32 exact
+    for k, rec in enumerate(d[Topic.MAP_CFAR.value]):
+        np.testing.assert_array_equal(rec.occupancy_YX, truth["map"][k])  # int8 exact, -1 kept
+        assert rec.resolution_m == pytest.approx(0.2) and rec.origin_xy_m.tolist() == [-3.0 + k, 1.5]
+        assert rec.frame_id == "world_enu"
     for k, rec in enumerate(d[Topic.RADAR_DOWN_ADC.value]):
         assert isinstance(rec, AdcRecord) and rec.radar_name == "IWR6843-ODS"
         np.testing.assert_array_equal(rec.adc_CVS, truth["adc"][k])  # int16 words exact
@@ -103,13 +111,13 @@ def test_standard_tools_open_it(tmp_path, rng):
     _write_all(path, rng, n=5)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    assert summary.statistics.message_count == 5 * 11  # 11 topics per step
+    assert summary.statistics.message_count == 5 * 14  # 14 topics per step
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     with AnyReader([path], default_typestore=typestore()) as ar:
         msgs = list(ar.messages())
         conn, _, raw = next(m for m in msgs if m[0].topic == Topic.RADAR_DOWN_ADC.value)
         cube = ar.deserialize(raw, conn.msgtype)
-    assert len(msgs) == 55 and cube.n_samples == 8
+    assert len(msgs) == 70 and cube.n_samples == 8
 
 
 def test_no_imu_orientation_and_bad_inputs(tmp_path):
@@ -124,6 +132,10 @@ def test_no_imu_orientation_and_bad_inputs(tmp_path):
             w.write_adc(Topic.RADAR_DOWN_ADC, 0.1, "x", np.full((1, 1, 2), 40000.0))
         with pytest.raises(LogError, match="carries"):
             w.write_points(Topic.IMU, 0.1, np.zeros((3, 5)))
+        with pytest.raises(LogError, match="-1"):
+            w.write_occupancy_grid(Topic.MAP_UNET, 0.1, np.full((2, 2), 101), 0.2, (0.0, 0.0))
+        with pytest.raises(LogError, match="origin"):
+            w.write_occupancy_grid(Topic.MAP_UNET, 0.1, np.zeros((2, 2), np.int8), 0.0, (0.0, 0.0))
     rec = next(FlightLogReader(path).records())
     assert rec.q_NB_xyzw is None
 

@@ -17,7 +17,6 @@ from harness.logs.reader import FlightLogReader
 from harness.world.frames import MOUNT_FORWARD
 from missions.common import Phase
 from uavsar.pointcloud.infer import LIDAR_SURFACE_CHECKPOINT, PointCloudModel
-from uavsar.radar_config import iwr1843
 
 
 def _with_estimate(rec: FlightRecord, shift_N: np.ndarray, t_takeoff_s: float) -> FlightRecord:

@@ -66,10 +66,12 @@ def _image_origins(p_N: np.ndarray, q_NB: np.ndarray, start_W: np.ndarray, mount
 
 
 def pass_maps(rec: FlightRecord, taken: list, cfar_points: list[np.ndarray], scene, start_W: np.ndarray, mount: Mount,
-              seed: int, config: OccupancyConfig = OccupancyConfig()) -> tuple[dict, PassMaps | None]:
+              seed: int, config: OccupancyConfig | None = None) -> tuple[dict, PassMaps | None]:
     """Maps and figures of a pass (module docstring); ``({"windows": 0, ...}, None)`` without windows.
 
-    ``taken``: `FlightPointClouds.taken`; ``cfar_points``: `FlightPointClouds.cfar_points`."""
+    ``taken``: `FlightPointClouds.taken`; ``cfar_points``: `FlightPointClouds.cfar_points`;
+    ``config`` None: `OccupancyConfig`'s defaults."""
+    config = config or OccupancyConfig()
     out: dict = {"windows": len(taken), "resolution_m": config.resolution_m,
                  "tolerance_m": TOLERANCE_CELLS * config.resolution_m, "pose": "autopilot odometry",
                  "truth": "lidar slice from the true poses", "targets": MAP_TARGETS, "no_truth": [],

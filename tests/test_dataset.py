@@ -139,6 +139,26 @@ def test_bench_reports_every_key_on_a_tiny_dataset(tiny_dataset, tmp_path):
     assert r["truth_points_mean"] == len(lid_te[0]) and r["label_points_mean"] == int(m_te[0].sum())
     # the baseline at its validation threshold: finite distances to the lidar
     assert r["baseline_empty_scans"] == 0 and r["baseline_chamfer_mean_m"] > 0
+    # what a mapper needs, for the model, the threshold and the CFAR detector side by side
+    for p in ("", "baseline_", "cfar_"):
+        assert {f"{p}phantom_fraction", f"{p}phantom_fraction_1m", f"{p}coverage", f"{p}points_per_scan"} <= set(r)
+        assert f"{p}chamfer_mean_m" in r
+    from uavsar.pointcloud.detector import CFAR_PFAS
+
+    assert r["cfar_pfa"] in CFAR_PFAS and isinstance(r["meets_mapper_targets"], bool)
+
+
+def test_phantom_fraction_and_coverage_count_what_they_say():
+    from harness.bench.pointcloud import phantom_coverage
+
+    truth = np.stack([np.full(100, 5.0), np.linspace(-2, 2, 100)], axis=1)  # a wall, 4 cm spacing
+    # 3 points on the wall, 1 at 0.7 m from it, 1 at 2 m: 2 of 5 phantoms (> 0.5 m), 1 of 5 beyond 1 m;
+    # the three on the wall cover the wall points within 0.3 m of them
+    pred = np.array([[5.0, -1.0], [5.05, 0.0], [5.0, 1.0], [5.7, 0.0], [7.0, 0.0]])
+    r = phantom_coverage([pred, np.zeros((0, 2))], [truth, truth])
+    assert r["phantom_fraction"] == pytest.approx(2 / 5) and r["phantom_fraction_1m"] == pytest.approx(1 / 5)
+    covered = sum(np.min(np.hypot(*(truth[:, None, :] - pred[None, :3]).transpose(2, 0, 1)), axis=1) <= 0.3)
+    assert r["coverage"] == pytest.approx(covered / 200) and r["points_per_scan"] == 2.5  # the empty scan covers nothing
 
 
 def test_relabel_remakes_every_mask_from_the_stored_inputs_and_lidar(tiny_dataset, tmp_path):

@@ -216,7 +216,8 @@ def test_killed_sweep_resumes_without_losing_or_repeating_a_run(tmp_path):
     for rid, text in done_before.items():  # not done twice: untouched and started once
         assert (out / "runs" / rid / "report.json").read_text() == text
         assert len((out / "runs" / rid / "attempts.jsonl").read_text().splitlines()) == 1
-    assert all(r["outcome"] == Outcome.OK.value for r in res["rows"])
+    failed = [(r["run_id"], r["outcome"], r.get("error")) for r in res["rows"] if r["outcome"] != Outcome.OK.value]
+    assert not failed, failed
 
 
 @pytest.mark.slow

@@ -29,6 +29,7 @@ def fly(
     instance: int = typer.Option(0, min=0, max=L.INSTANCE_MAX, help="Instance id: MAVLink port 14540+i (and PX4's 4560+i, ...)."),
     pointcloud: Optional[str] = typer.Option(None, help="U-Net checkpoint for the accepted windows' point clouds "
                                                         "(default: the shipped one; 'none': skip them)."),
+    live: bool = typer.Option(False, "--live", help="Embedded: serve the flight live (Foxglove WebSocket, TCP 8765+i)."),
     force: bool = typer.Option(False, "--force", help="Replace an earlier flight's results in --out."),
     json_out: bool = typer.Option(False, "--json", help="Print report.json to stdout."),
 ) -> None:
@@ -45,11 +46,13 @@ def fly(
         fail(f"--backend {backend!r}: use {' or '.join(b.value for b in Backend)}")
     if aiding not in {a.value for a in AidingMode}:
         fail(f"--aiding {aiding!r}: use {' or '.join(a.value for a in AidingMode)}")
+    if live and backend != Backend.EMBEDDED.value:
+        fail("--live: the live view serves the embedded backend's flights (not yet PX4's)")
     if px4 is not None and backend != Backend.PX4.value:
         fail(f"--px4 does not apply to --backend {backend} (only to --backend px4)")
     cfg = FlyConfig(mission=mission, backend=Backend(backend), px4_path=px4, scene=scene, seed=seed, mission_params=params,
                     out=out, aiding=AidingMode(aiding), max_rtf=max_rtf, progress=True, instance=instance,
-                    lockstep=lockstep, pointcloud_checkpoint=pointcloud, force=force)
+                    lockstep=lockstep, pointcloud_checkpoint=pointcloud, force=force, live=live)
     report = run_fly(cfg)
     if json_out:
         emit_json(report)

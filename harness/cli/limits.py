@@ -33,6 +33,11 @@ where the synthetic array focuses at all."""
 MAX_RTF_MIN, MAX_RTF_MAX = 0.1, 100.0
 """Cap on the real-time factor of a free-running flight."""
 
+SPEED_FACTOR_MIN, SPEED_FACTOR_MAX = 0.1, 10.0
+"""Pace of ``uavsar sim`` (vehicle seconds per wall second, an upper bound): the embedded loop with
+both radars runs at 1.3-2.5 on one core, so more than 10 only means "as fast as it can"; below 0.1
+a client's wall-clock timeouts see a vehicle that barely moves."""
+
 REPEATS_MAX = 1000
 """Timing repeats of a benchmark: 1000 frames is minutes; more only spends time."""
 

@@ -20,7 +20,7 @@ import traceback
 
 import typer
 
-from harness.cli import bench, dataset, estimate, fly, px4, replay, snapshot, sweep, train
+from harness.cli import bench, dataset, estimate, fly, px4, replay, sim, snapshot, sweep, train
 from harness.cli.common import EXIT_INTERNAL, EXIT_USAGE, UsageError
 
 app = typer.Typer(
@@ -32,7 +32,7 @@ app.add_typer(bench.app, name="bench")
 app.add_typer(estimate.app, name="estimate")
 app.add_typer(px4.app, name="px4")
 app.add_typer(dataset.app, name="dataset")
-for command in (snapshot.emulate, fly.fly, replay.replay, snapshot.image, sweep.sweep, train.train):
+for command in (snapshot.emulate, fly.fly, sim.sim, replay.replay, snapshot.image, sweep.sweep, train.train):
     app.command()(command)
 
 _verbose = False
@@ -56,6 +56,7 @@ USER_ERRORS: tuple[str, ...] = (
     "harness.sweeps.spec:SweepFileError",
     "harness.sweeps.spec:SweepError",
     "harness.flight.fly:FlightSetupError",
+    "harness.autopilots.embedded.mavlink_face:MavlinkFaceError",
     "harness.snapshot.image:ImageCommandError",
     "harness.autopilots.px4.discover:Px4NotFound",
     "harness.autopilots.px4.discover:Px4VersionError",

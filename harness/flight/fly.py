@@ -27,7 +27,7 @@ import numpy as np
 
 from harness.autopilots.px4.discover import MAX_INSTANCE
 from harness.flight.checks import evaluate_checks
-from harness.flight.lockstep import LOCKSTEP_STALL_S, Lockstep, PhysicsThread
+from harness.flight.lockstep import LOCKSTEP_STALL_S, Lockstep, PhysicsThread, StepHooks
 from harness.flight.record import FlightRecord
 from harness.flight.report import odometry, sar_windows, stability
 from harness.world.sim import AidingMode, Fault, SimConfig, Simulation
@@ -83,6 +83,9 @@ class FlyConfig:
     ``max_rtf``, and the mission streams setpoints in wall time."""
     force: bool = False
     """Fly into an ``out`` that holds an earlier flight's results (else `FlightSetupError`)."""
+    live: bool = False
+    """Serve the flight live over the Foxglove WebSocket protocol on TCP 8765 + instance
+    (`harness.logs.live`; the flight log's channels and schemas)."""
 
 
 def _progress(cfg: FlyConfig):
@@ -185,14 +188,9 @@ def check_setup(cfg: FlyConfig):
     """Everything a flight needs that can be checked before take-off; returns the mission module.
 
     Raises FlightSetupError for an unknown mission, a mission parameter the mission does not know
-    (not in its ``DEFAULTS``), an unknown or malformed scene, an instance outside
-    0..`MAX_INSTANCE`, a busy MAVLink port (embedded), a non-positive ``max_rtf`` or ``deadline_s``, a named point-cloud checkpoint
-    that does not load (weights only), and an ``out`` that is a file or holds an earlier flight's
-    results without ``force``.
+    (not in its ``DEFAULTS``), and whatever `check_stack_setup` refuses.
     """
     import missions
-    from harness.outputs.files import OutputError, prepare_out_dir
-    from radar_emulator.scene import SceneError, load_scene
 
     try:
         mission_mod = missions.load(cfg.mission)
@@ -203,6 +201,21 @@ def check_setup(cfg: FlyConfig):
     if unknown:
         raise FlightSetupError(f"mission parameter {unknown[0]!r} is not a parameter of {cfg.mission}; "
                                f"known: {', '.join(sorted(known)) or 'none'}")
+    check_stack_setup(cfg)
+    return mission_mod
+
+
+def check_stack_setup(cfg: FlyConfig) -> None:
+    """What the vehicle's side of a flight needs (``uavsar fly`` and ``uavsar sim``).
+
+    Raises FlightSetupError for an unknown or malformed scene, an instance outside
+    0..`MAX_INSTANCE`, a busy MAVLink port (embedded) or live-view port (``live``), a non-positive
+    ``max_rtf`` or ``deadline_s``, a named point-cloud checkpoint that does not load (weights
+    only), and an ``out`` that is a file or holds an earlier flight's results without ``force``.
+    """
+    from harness.outputs.files import OutputError, prepare_out_dir
+    from radar_emulator.scene import SceneError, load_scene
+
     if not 0 <= cfg.instance <= MAX_INSTANCE:
         raise FlightSetupError(f"instance {cfg.instance} out of range 0..{MAX_INSTANCE} (MAVLink port 14540 + instance)")
     for name in ("max_rtf", "deadline_s"):
@@ -228,7 +241,12 @@ def check_setup(cfg: FlyConfig):
     if cfg.backend is Backend.EMBEDDED and not _udp_port_free(14540 + cfg.instance):
         raise FlightSetupError(f"MAVLink port UDP {14540 + cfg.instance} (instance {cfg.instance}) is busy: another "
                                "flight or ground station holds it; pick another --instance")
-    return mission_mod
+    if cfg.live:
+        from harness.logs.live import LIVE_PORT_BASE, tcp_port_free
+
+        if not tcp_port_free(LIVE_PORT_BASE + cfg.instance):
+            raise FlightSetupError(f"live view: TCP port {LIVE_PORT_BASE + cfg.instance} (instance {cfg.instance}) "
+                                   "is busy: another flight's live view holds it; pick another --instance")
 
 
 def fly(cfg: FlyConfig) -> dict:
@@ -252,10 +270,36 @@ def fly(cfg: FlyConfig) -> dict:
         return _fly_embedded(cfg, mission_mod)
 
 
-def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t_wall = time.monotonic()
+@dataclass
+class EmbeddedStack:
+    """The embedded backend's side of one flight, before it flies: the simulation, the autopilot
+    with its MAVLink face, the record, the flight log (``recorder``), the live view (``live`` and its
+    step hook ``live_flight``) and the physics thread (not started)."""
+
+    sim: Simulation
+    ap: object
+    rec: FlightRecord
+    physics: PhysicsThread
+    recorder: object | None = None
+    live: object | None = None
+    live_flight: object | None = None
+
+    def close_io(self) -> None:
+        """Stop the physics thread, the MAVLink face and the live imaging (the live server stays up)."""
+        self.physics.stop()
+        self.physics.join(timeout=10.0)
+        self.ap.close()
+        if self.live_flight is not None:
+            self.live_flight.close()
+
+
+def embedded_stack(cfg: FlyConfig, checks=(), wall_clock=None, metadata: dict | None = None) -> EmbeddedStack:
+    """Build the embedded backend for ``cfg``: simulation, autopilot (MAVLink face on UDP
+    14540 + instance), flight log, live view (``cfg.live``: Foxglove WebSocket on 8765 + instance,
+    ``checks`` on its ``/checks``) and the physics thread, lockstep or free-running at ``cfg.max_rtf``.
+
+    ``wall_clock``: the clock of the autopilot's dual-clock timeouts (default: the vehicle clock in
+    lockstep, ``time.monotonic`` free-running)."""
     impairments = {k: v for k, v in (("front_impairments", cfg.front_impairments),
                                      ("down_impairments", cfg.down_impairments)) if v is not None}
     sim = Simulation(SimConfig(scene=cfg.scene, seed=cfg.seed, aiding=cfg.aiding, faults=cfg.faults, **impairments))
@@ -267,25 +311,75 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
                        "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
     # in lockstep the autopilot's dual-clock timeouts (offboard loss, auto-disarm) run on the vehicle
     # clock alone: a loaded host must not change what the vehicle does
-    wall_clock = (lambda: sim.t_s) if cfg.lockstep else time.monotonic
+    if wall_clock is None:
+        wall_clock = (lambda: sim.t_s) if cfg.lockstep else time.monotonic
     ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params,
                            wall_clock=wall_clock)
-    port = 14540 + cfg.instance
-    attach_mavlink(ap, f"udpout:127.0.0.1:{port}")
+    out = Path(cfg.out)
+    live = live_flight = None
+    if cfg.live:
+        from harness.logs.live import LIVE_PORT_BASE, LiveServer
+
+        live = LiveServer(LIVE_PORT_BASE + cfg.instance)
+    attach_mavlink(ap, f"udpout:127.0.0.1:{14540 + cfg.instance}")
     rec = FlightRecord()
     recorder = None
-    if cfg.log:
+    hooks = []
+    if cfg.log or live is not None:
         from harness.flight.log_hook import FlightLogRecorder
 
-        recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz,
-                                     metadata={"mission": cfg.mission, "backend": cfg.backend.value, "scene": cfg.scene,
-                                               "seed": str(cfg.seed)})
-    physics = PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=recorder, lockstep=cfg.lockstep)
+        recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz, mirror=live,
+                                     metadata=metadata or {"mission": cfg.mission, "backend": cfg.backend.value,
+                                                           "scene": cfg.scene, "seed": str(cfg.seed)})
+        hooks.append(recorder)
+    if live is not None:
+        from harness.flight.live import LiveFlight
+
+        clouds_fn, _ = _point_cloud_collector(cfg, None, model_only=True)
+        live_flight = LiveFlight(recorder.writer, sim.config.front_mount, checks, clouds_fn,
+                                 sim.config.physics_rate_hz)
+        hooks.append(live_flight)
+    physics = PhysicsThread(sim, ap, rec, cfg.max_rtf, log_writer=StepHooks(hooks) if hooks else None,
+                            lockstep=cfg.lockstep)
+    return EmbeddedStack(sim, ap, rec, physics, recorder, live, live_flight)
+
+
+def embedded_report(cfg: FlyConfig, mission_mod, stack: EmbeddedStack, status: str, wall_s: float,
+                    extra: dict | None = None) -> dict:
+    """The report of a flight on the embedded backend (after `EmbeddedStack.close_io`); closes the
+    flight log and the live view and writes the outputs. ``extra``: more top-level report keys."""
+    sim, rec, recorder = stack.sim, stack.rec, stack.recorder
+    report = build_report(cfg, mission_mod, sim, rec, status, wall_s, px4_version=None, events=stack.ap.events)
+    report.update(extra or {})
+    if stack.physics.error is not None:
+        report["status"] = f"simulation failed: {stack.physics.error!r}"
+    if recorder is not None:
+        if stack.live_flight is None:  # the live view wrote its windows as they flew
+            recorder.write_sar_windows(report["sar"]["timeline"])
+        else:
+            report["live"] = {"url": stack.live.url, "messages": stack.live.n_published,
+                              "dropped_windows": stack.live_flight.dropped_windows,
+                              "figures": stack.live_flight.figures()}
+        recorder.close()
+        if cfg.log:
+            report["flight_log"] = str(recorder.path)
+    if stack.live is not None:
+        stack.live.close()
+    write_outputs(cfg, report, sim, rec)
+    return report
+
+
+def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_wall = time.monotonic()
+    stack = embedded_stack(cfg, checks=getattr(mission_mod, "CHECKS", ()))
+    sim, ap, physics = stack.sim, stack.ap, stack.physics
     lockstep = Lockstep(sim, physics, ap) if cfg.lockstep else None
     physics.start()
     try:
-        phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics, f"udpin://0.0.0.0:{port}",
-                                                             lockstep))
+        phases, setpoints, status = asyncio.run(_fly_mission(cfg, mission_mod, sim, physics,
+                                                             f"udpin://0.0.0.0:{14540 + cfg.instance}", lockstep))
         # let the record see the state the mission left (touched down, disarmed): 0.5 s more of
         # vehicle time, however long the host takes for it (only a physics that stands still for
         # LOCKSTEP_STALL_S of wall time cuts it short, and says so)
@@ -301,20 +395,9 @@ def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
                 status = f"{status}; the physics stood still for {LOCKSTEP_STALL_S:.0f} s after the mission"
                 break
     finally:
-        physics.stop()
-        physics.join(timeout=10.0)
-        ap.close()
-    rec.phases, rec.setpoints, rec.frames = phases, setpoints, sim.frames
-    report = build_report(cfg, mission_mod, sim, rec, status, time.monotonic() - t_wall, px4_version=None,
-                          events=ap.events)
-    if physics.error is not None:
-        report["status"] = f"simulation failed: {physics.error!r}"
-    if recorder is not None:
-        recorder.write_sar_windows(report["sar"]["timeline"])
-        recorder.close()
-        report["flight_log"] = str(recorder.path)
-    write_outputs(cfg, report, sim, rec)
-    return report
+        stack.close_io()
+    stack.rec.phases, stack.rec.setpoints, stack.rec.frames = phases, setpoints, sim.frames
+    return embedded_report(cfg, mission_mod, stack, status, time.monotonic() - t_wall)
 
 
 def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
@@ -416,9 +499,10 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
     return report
 
 
-def _point_cloud_collector(cfg: FlyConfig, radar):
+def _point_cloud_collector(cfg: FlyConfig, radar, model_only: bool = False):
     """The U-Net's collector for the accepted windows and the checkpoint's name, or None and why not
-    (``--pointcloud none``, or no usable checkpoint: the flight's report says so and goes on)."""
+    (``--pointcloud none``, or no usable checkpoint: the flight's report says so and goes on).
+    ``model_only``: the `PointCloudModel` itself instead of a collector."""
     if cfg.pointcloud_checkpoint == "none":
         return None, "disabled"
     from harness.flight.pointcloud import FlightPointClouds
@@ -430,7 +514,7 @@ def _point_cloud_collector(cfg: FlyConfig, radar):
         model = PointCloudModel(path)
     except PointCloudError as exc:
         return None, str(exc)
-    return FlightPointClouds(radar, model), str(path)
+    return (model if model_only else FlightPointClouds(radar, model)), str(path)
 
 
 def write_outputs(cfg: FlyConfig, report: dict, sim: Simulation, rec: FlightRecord) -> None:

@@ -99,6 +99,18 @@ class PhysicsThread(threading.Thread):
             log.exception("physics thread failed")
 
 
+class StepHooks:
+    """Several physics-step hooks as one (``PhysicsThread(log_writer=...)``): each hook's
+    ``on_step(out, ap)`` in order."""
+
+    def __init__(self, hooks) -> None:
+        self.hooks = list(hooks)
+
+    def on_step(self, out, ap) -> None:
+        for h in self.hooks:
+            h.on_step(out, ap)
+
+
 LOCKSTEP_STALL_S = 120.0
 """Wall seconds without progress after which the lockstep ends a run as an error naming what stalled.
 

@@ -2,7 +2,8 @@
 
 Called by the physics loop once per step. What goes in (topics in ``harness.logs.schema.Topic``):
 IMU at the physics rate; truth and autopilot odometry at 50 Hz; per radar frame the flow and range
-sent to the autopilot, the front radar's on-chip detections, and the down radar's ADC cube
+sent to the autopilot, the front radar's on-chip detections, the down radar's detection (the
+altimeter's floor return as a one-point cloud), and the down radar's ADC cube
 (the first ``down_adc_loops`` chirp loops: what the altimeter uses, so a replay can re-run it;
 the full 100-loop cube is 300 kB a frame). ``front_adc=True`` also logs the front radar's full
 cubes (144 kB a frame) so the synthetic array can be re-formed from the log.
@@ -28,9 +29,18 @@ class LogOptions:
     odometry_rate_hz: float = 50.0
 
 
+def down_points_N5(altitude) -> np.ndarray:
+    """The down radar's detection as a point cloud: the tracked floor return ``[range, 0, 0, 0, snr_db]``
+    on its boresight (radar frame, x along it), or no point when the altimeter had none."""
+    if altitude is None or not altitude.valid or not np.isfinite(altitude.range_m):
+        return np.zeros((0, 5))
+    return np.array([[float(altitude.range_m), 0.0, 0.0, 0.0, float(altitude.snr_db)]])
+
+
 class FlightLogRecorder:
-    def __init__(self, path: Path, physics_rate_hz: float, options: LogOptions = LogOptions(), metadata: dict | None = None) -> None:
-        self.writer = FlightLogWriter(path, metadata=metadata)
+    def __init__(self, path: Path, physics_rate_hz: float, options: LogOptions = LogOptions(), metadata: dict | None = None,
+                 mirror=None) -> None:
+        self.writer = FlightLogWriter(path, metadata=metadata, mirror=mirror)
         self.options = options
         self._decim = max(1, int(round(physics_rate_hz / options.odometry_rate_hz)))
         self._k = 0
@@ -52,6 +62,7 @@ class FlightLogRecorder:
             w.write_flow(fr.t_mid_s, fr.flow)
             w.write_range(fr.t_mid_s, fr.range)
             w.write_points(Topic.RADAR_FRONT_POINTS, fr.t_mid_s, np.asarray(fr.front_points, float).reshape(-1, 5))
+            w.write_points(Topic.RADAR_DOWN_POINTS, fr.t_mid_s, down_points_N5(fr.altitude), frame_id="radar_down")
             down = getattr(fr, "down_adc", None)
             if down is not None and self.options.down_adc_loops > 0:
                 w.write_adc(Topic.RADAR_DOWN_ADC, fr.t_mid_s, "IWR6843-ODS", down[: self.options.down_adc_loops])

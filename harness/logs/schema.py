@@ -46,6 +46,9 @@ class Topic(str, Enum):
     SAR_IMAGE = "/sar/image"
     SAR_POINTS = "/sar/points"
     SAR_WINDOW = "/sar/window"
+    TRUTH_PATH = "/truth/path"
+    AUTOPILOT_PATH = "/autopilot/path"
+    CHECKS = "/checks"
 
 
 class MsgType(str, Enum):
@@ -59,6 +62,8 @@ class MsgType(str, Enum):
     RADAR_CUBE = "uavsar_msgs/msg/RadarCube"
     OPTICAL_FLOW = "uavsar_msgs/msg/OpticalFlow"
     SAR_WINDOW = "uavsar_msgs/msg/SarWindow"
+    PATH = "nav_msgs/msg/Path"
+    STRING = "std_msgs/msg/String"
 
 
 TOPIC_TYPES: dict[Topic, MsgType] = {
@@ -74,6 +79,9 @@ TOPIC_TYPES: dict[Topic, MsgType] = {
     Topic.SAR_IMAGE: MsgType.IMAGE,
     Topic.SAR_POINTS: MsgType.POINTCLOUD2,
     Topic.SAR_WINDOW: MsgType.SAR_WINDOW,
+    Topic.TRUTH_PATH: MsgType.PATH,
+    Topic.AUTOPILOT_PATH: MsgType.PATH,
+    Topic.CHECKS: MsgType.STRING,
 }
 """The message type each of our topics carries."""
 

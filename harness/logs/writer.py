@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from pathlib import Path
 from types import TracebackType
@@ -75,6 +76,11 @@ class FlightLogWriter:
         simulation time [s] (what a SIGKILL can lose at most).
     chunk_bytes : ... or once it holds this many bytes of serialised messages.
     metadata : strings stored in an MCAP metadata record ``uavsar`` (scenario, seed, backend).
+    mirror : also hands every message to ``mirror.publish(topic, msgtype, t_ns, data)`` (the same
+        CDR bytes, schema and channel as the file: the live view, :mod:`harness.logs.live`).
+
+    The write methods may be called from several threads (the physics loop, the live synthetic
+    array): one lock serialises them.
 
     Raises
     ------
@@ -89,6 +95,7 @@ class FlightLogWriter:
         flush_period_s: float = 0.5,
         chunk_bytes: int = 4 * 1024 * 1024,
         metadata: dict[str, str] | None = None,
+        mirror=None,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -110,6 +117,8 @@ class FlightLogWriter:
         self._chunk_t0_ns: int | None = None
         self._chunk_n_bytes = 0
         self._closed = False
+        self._lock = threading.RLock()
+        self.mirror = mirror
         self.n_messages = 0
         self.n_messages_flushed = 0
         """Messages in chunks already written and flushed (what a SIGKILL now would leave)."""
@@ -137,6 +146,10 @@ class FlightLogWriter:
         return cid
 
     def _write(self, topic: str | Topic, msgtype: MsgType, t_ns: int, msg) -> None:
+        with self._lock:
+            self._write_locked(topic, msgtype, t_ns, msg)
+
+    def _write_locked(self, topic: str | Topic, msgtype: MsgType, t_ns: int, msg) -> None:
         if self._closed:
             raise LogError(f"{self.path.name}: write after close")
         topic = getattr(topic, "value", topic)
@@ -150,6 +163,8 @@ class FlightLogWriter:
         self._seq[topic] += 1
         self.n_messages += 1
         self._chunk_n_bytes += len(data)
+        if self.mirror is not None:
+            self.mirror.publish(topic, msgtype.value, t_ns, data)
         if self._chunk_t0_ns is None:
             self._chunk_t0_ns = t_ns
         if abs(t_ns - self._chunk_t0_ns) >= self.flush_period_s * 1e9 or self._chunk_n_bytes >= self.chunk_bytes:
@@ -157,6 +172,10 @@ class FlightLogWriter:
 
     def flush(self) -> None:
         """Close the chunk in progress, write it and flush the file to the operating system."""
+        with self._lock:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
         if self._closed:
             return
         self._mcap.flush()
@@ -167,11 +186,12 @@ class FlightLogWriter:
 
     def close(self) -> None:
         """Write the last chunk, the summary (index, statistics) and the footer; idempotent."""
-        if self._closed:
-            return
-        self._mcap.finish()
-        self._file.close()
-        self._closed = True
+        with self._lock:
+            if self._closed:
+                return
+            self._mcap.finish()
+            self._file.close()
+            self._closed = True
 
     # ------------------------------------------------------------------ message builders
     def _header(self, t_ns: int, frame_id: str):
@@ -332,6 +352,28 @@ class FlightLogWriter:
             t_start_s=float(t_start_s), t_end_s=float(t_end_s), n_frames=int(n_frames),
         )
         self._write(Topic.SAR_WINDOW, MsgType.SAR_WINDOW, t_ns, msg)
+
+    def write_path(self, topic: str | Topic, t_s: float, t_T: np.ndarray, p_T3: np.ndarray, q_T4: np.ndarray,
+                   frame: str = FRAME_NED) -> None:
+        """nav_msgs/Path: the poses ``p_T3`` [m] and ``q_T4`` (x, y, z, w) at times ``t_T`` [s] in ``frame``."""
+        t_ns = _ns(t_s)
+        t, p, q = np.asarray(t_T, float), np.asarray(p_T3, float), np.asarray(q_T4, float)
+        if p.shape != (t.size, 3) or q.shape != (t.size, 4):
+            raise LogError(f"path: need times (T,), positions (T, 3), quaternions (T, 4); got {t.shape}, {p.shape}, {q.shape}")
+        ts = self._store.types
+        poses = [ts["geometry_msgs/msg/PoseStamped"](
+            header=self._header(_ns(ti), frame),
+            pose=ts["geometry_msgs/msg/Pose"](position=ts["geometry_msgs/msg/Point"](x=pi[0], y=pi[1], z=pi[2]),
+                                              orientation=self._q(qi)))
+            for ti, pi, qi in zip(t.tolist(), p.tolist(), q.tolist())]
+        msg = ts[MsgType.PATH.value](header=self._header(t_ns, frame), poses=poses)
+        self._write(topic, MsgType.PATH, t_ns, msg)
+
+    def write_checks(self, t_s: float, doc: dict) -> None:
+        """std_msgs/String on /checks: the flight's figures and checks so far, as JSON."""
+        t_ns = _ns(t_s)
+        msg = self._store.types[MsgType.STRING.value](data=json.dumps(doc, allow_nan=True))
+        self._write(Topic.CHECKS, MsgType.STRING, t_ns, msg)
 
     def write_json_metadata(self, name: str, doc: dict) -> None:
         """A metadata record ``name`` holding ``doc`` as JSON under key ``json``."""

@@ -194,6 +194,13 @@ class _Udp:
         self.sock.close()
 
 
+class _MissionStore:
+    """The raw MISSION_ITEM_INT list of the mission uploaded last (shared by an autopilot's faces)."""
+
+    def __init__(self) -> None:
+        self.raw: list = []
+
+
 class MavlinkFace:
     """The MAVLink I/O thread of an :class:`EmbeddedAutopilot` (see the module docstring).
 
@@ -205,10 +212,14 @@ class MavlinkFace:
     system_id, component_id : int
     stream_scale : float
         Multiplies every stream rate (wall-clock Hz).
+    missions_of : MavlinkFace or None
+        Another face of the same autopilot whose uploaded mission items this one shares (a second
+        link, e.g. a ground station's: a plan uploaded on one is downloaded on the other, as on PX4).
     """
 
     def __init__(self, autopilot: "EmbeddedAutopilot", url: str = "udpout:127.0.0.1:14540",
-                 system_id: int = 1, component_id: int = 1, stream_scale: float = 1.0) -> None:
+                 system_id: int = 1, component_id: int = 1, stream_scale: float = 1.0,
+                 missions_of: "MavlinkFace | None" = None) -> None:
         self.ap = autopilot
         self.url = url
         self._io = _Udp(url)
@@ -230,7 +241,7 @@ class MavlinkFace:
         self._upload_count = 0
         self._upload_type = 0
         self._upload_deadline = 0.0
-        self._raw_mission: list = []
+        self._missions = missions_of._missions if missions_of is not None else _MissionStore()
         self._reached_sent = 0
         self.received: dict[str, int] = {}
         self._burst_lock = threading.Lock()
@@ -642,7 +653,7 @@ class MavlinkFace:
             log.warning("mission refused: %s", e)
             self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), mav.MAV_MISSION_UNSUPPORTED, 0)
             return
-        self._raw_mission = raw
+        self._missions.raw = raw
         with self.ap.lock:
             self.ap.commander.upload_mission(items)
         self._reached_sent = 0
@@ -682,14 +693,14 @@ class MavlinkFace:
         return MissionItem(c, p, max(hold, 0.0), acc, speed, yaw)
 
     def _on_mission_request_list(self, m) -> None:
-        n = len(self._raw_mission) if m.mission_type == mav.MAV_MISSION_TYPE_MISSION else 0
+        n = len(self._missions.raw) if m.mission_type == mav.MAV_MISSION_TYPE_MISSION else 0
         self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), n, m.mission_type)
 
     def _on_mission_request_int(self, m) -> None:
-        if m.mission_type != mav.MAV_MISSION_TYPE_MISSION or m.seq >= len(self._raw_mission):
+        if m.mission_type != mav.MAV_MISSION_TYPE_MISSION or m.seq >= len(self._missions.raw):
             self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), mav.MAV_MISSION_INVALID_SEQUENCE, m.mission_type)
             return
-        r = self._raw_mission[m.seq]
+        r = self._missions.raw[m.seq]
         with self.ap.lock:
             cur = self.ap.commander.mission_current
         self.mav.mission_item_int_send(m.get_srcSystem(), m.get_srcComponent(), r.seq, r.frame, r.command,
@@ -703,7 +714,7 @@ class MavlinkFace:
 
     def _on_mission_clear_all(self, m) -> None:
         if m.mission_type == mav.MAV_MISSION_TYPE_MISSION:
-            self._raw_mission = []
+            self._missions.raw = []
             with self.ap.lock:
                 self.ap.commander.upload_mission([])
         self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(), mav.MAV_MISSION_ACCEPTED, m.mission_type)

@@ -1,5 +1,5 @@
 """A plain pymavlink client, as a user would write one (no uavsar import): heartbeat, wait for the
-pre-arm checks, upload take-off / four waypoints / land with the MAVLink mission protocol, arm,
+pre-arm checks, upload take-off / four waypoints (the speed changed after the first) / land with the MAVLink mission protocol, arm,
 AUTO.MISSION, wait for the landing and the disarm. Exit 0 when the vehicle landed and disarmed.
 
     python pymavlink_mission.py --url udpin:0.0.0.0:14540
@@ -16,6 +16,7 @@ ALT_M = 1.5
 SQUARE_NE_M = [(-1.0, 1.5), (1.0, 1.5), (1.0, 0.5), (-1.0, 0.5)]  # four waypoints inside the lab
 LAND_NE_M = (0.0, 1.0)
 YAW_DEG = 90.0
+SPEED_M_S = 0.5
 EARTH_R_M = 6378137.0
 
 
@@ -51,7 +52,9 @@ def main() -> int:
     print(f"ready at {lat0:.7f}, {lon0:.7f}", flush=True)
     M = mavutil.mavlink
     items = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, (lat0, lon0), ALT_M)]
-    items += [(M.MAV_CMD_NAV_WAYPOINT, 1.0, offset(lat0, lon0, n, e), ALT_M) for n, e in SQUARE_NE_M]
+    items += [(M.MAV_CMD_NAV_WAYPOINT, 1.0, offset(lat0, lon0, *SQUARE_NE_M[0]), ALT_M)]
+    items += [(M.MAV_CMD_DO_CHANGE_SPEED, 1.0, (0.0, 0.0), SPEED_M_S)]  # the legs at the synthetic array's speed
+    items += [(M.MAV_CMD_NAV_WAYPOINT, 1.0, offset(lat0, lon0, n, e), ALT_M) for n, e in SQUARE_NE_M[1:]]
     items += [(M.MAV_CMD_NAV_LAND, 0.0, offset(lat0, lon0, *LAND_NE_M), 0.0)]
     m.mav.mission_count_send(m.target_system, m.target_component, len(items), M.MAV_MISSION_TYPE_MISSION)
     while True:
@@ -64,10 +67,14 @@ def main() -> int:
                 print(f"mission refused: {msg.type}", file=sys.stderr)
                 return 1
             break
-        cmd, hold, (lat, lon), alt = items[msg.seq]
+        cmd, p1, (lat, lon), alt = items[msg.seq]
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:  # param1 speed type (1: ground speed), param2 the speed
+            m.mav.mission_item_int_send(m.target_system, m.target_component, msg.seq, M.MAV_FRAME_MISSION, cmd,
+                                        0, 1, p1, alt, -1.0, 0.0, 0, 0, 0.0, M.MAV_MISSION_TYPE_MISSION)
+            continue
         m.mav.mission_item_int_send(m.target_system, m.target_component, msg.seq,
                                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, int(msg.seq == 0), 1,
-                                    hold, 0.0, 0.0, YAW_DEG, int(lat * 1e7), int(lon * 1e7), alt,
+                                    p1, 0.0, 0.0, YAW_DEG, int(lat * 1e7), int(lon * 1e7), alt,
                                     M.MAV_MISSION_TYPE_MISSION)
     print("mission uploaded", flush=True)
     armed = False

@@ -59,6 +59,10 @@ def _write_all(path: Path, rng: np.random.Generator, n: int = 20) -> dict:
             w.write_sar_points(t, pts[:4])
             w.write_sar_window(t, accepted=k % 3 == 0, reason="" if k % 3 == 0 else "vx_too_large",
                                t_start_s=t - 1, t_end_s=t, n_frames=10)
+            tt = np.linspace(0.0, t, 3)
+            for topic in (Topic.TRUTH_PATH, Topic.AUTOPILOT_PATH):
+                w.write_path(topic, t, tt, np.stack([p, p + 1, p + 2]), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+            w.write_checks(t, {"t_s": t, "checks": [{"name": "max tilt", "passed": k % 2 == 0}]})
     return truth
 
 
@@ -92,6 +96,10 @@ def test_round_trip_every_topic_lossless(tmp_path, rng):
     imu = d[Topic.IMU.value][0]
     assert isinstance(imu, ImuRecord) and imu.q_NB_xyzw is not None
     np.testing.assert_allclose(imu.accel_B_m_s2, [0.1, 0.2, -9.8])
+    path = d[Topic.AUTOPILOT_PATH.value][-1]
+    np.testing.assert_allclose(path.t_T, np.linspace(0.0, 1.9, 3))
+    np.testing.assert_array_equal(path.p_T3[0], [19, -19, -2.0])
+    assert [c.doc["checks"][0]["passed"] for c in d[Topic.CHECKS.value][:3]] == [True, False, True]
 
 
 def test_standard_tools_open_it(tmp_path, rng):
@@ -103,13 +111,13 @@ def test_standard_tools_open_it(tmp_path, rng):
     _write_all(path, rng, n=5)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    assert summary.statistics.message_count == 5 * 11  # 11 topics per step
+    assert summary.statistics.message_count == 5 * 14  # 14 topics per step
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     with AnyReader([path], default_typestore=typestore()) as ar:
         msgs = list(ar.messages())
         conn, _, raw = next(m for m in msgs if m[0].topic == Topic.RADAR_DOWN_ADC.value)
         cube = ar.deserialize(raw, conn.msgtype)
-    assert len(msgs) == 55 and cube.n_samples == 8
+    assert len(msgs) == 70 and cube.n_samples == 8
 
 
 def test_no_imu_orientation_and_bad_inputs(tmp_path):

@@ -79,7 +79,7 @@ def running_sim(out: Path, *args: str):
 
 def run_client(script: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(CLIENTS / script), *args], capture_output=True, text=True,
-                          timeout=CLIENT_TIMEOUT_S, cwd=CLIENTS)
+                          timeout=CLIENT_TIMEOUT_S, cwd=CLIENTS, check=False)
 
 
 def assert_flight(report: dict) -> None:

@@ -81,3 +81,15 @@ def parse_params(items: list[str]) -> dict:
         except json.JSONDecodeError:
             out[k] = v
     return out
+
+
+def print_flight(report: dict, out: Path, json_out: bool, note: str = "") -> None:
+    """A flight's verdict on stdout: report.json (``json_out``), or one line per check and where the
+    report is (``note`` after its status)."""
+    if json_out:
+        emit_json(report)
+        return
+    for c in report["checks"]:
+        mark = "SKIP" if c.get("skipped") else "PASS" if c["passed"] else "FAIL"
+        typer.echo(f"[{mark}] {c['name']}: {c['value']} {c['op']} {c['limit']}" + (f" ({c['skipped']})" if c.get("skipped") else ""))
+    typer.echo(f"report: {out / 'report.json'}  ({report['status']}{note})")

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from harness.cli import limits as L
-from harness.cli.common import EXIT_CHECK_FAILED, EXIT_OK, emit_json, fail, parse_params
+from harness.cli.common import EXIT_CHECK_FAILED, EXIT_OK, fail, parse_params, print_flight
 
 
 def fly(
@@ -54,11 +54,5 @@ def fly(
                     out=out, aiding=AidingMode(aiding), max_rtf=max_rtf, progress=True, instance=instance,
                     lockstep=lockstep, pointcloud_checkpoint=pointcloud, force=force, live=live)
     report = run_fly(cfg)
-    if json_out:
-        emit_json(report)
-    else:
-        for c in report["checks"]:
-            mark = "SKIP" if c.get("skipped") else "PASS" if c["passed"] else "FAIL"
-            typer.echo(f"[{mark}] {c['name']}: {c['value']} {c['op']} {c['limit']}" + (f" ({c['skipped']})" if c.get("skipped") else ""))
-        typer.echo(f"report: {out / 'report.json'}  ({report['status']})")
+    print_flight(report, out, json_out)
     raise typer.Exit(EXIT_OK if report["passed"] else EXIT_CHECK_FAILED)

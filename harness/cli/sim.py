@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from harness.cli import limits as L
-from harness.cli.common import EXIT_CHECK_FAILED, EXIT_OK, emit_json, fail
+from harness.cli.common import EXIT_CHECK_FAILED, EXIT_OK, fail, print_flight
 
 
 def sim(
@@ -36,11 +36,5 @@ def sim(
     cfg = ServeConfig(scene=scene, seed=seed, speed_factor=speed_factor, out=out, until_landed=until_landed,
                       instance=instance, live=live, pointcloud_checkpoint=pointcloud, force=force)
     report = serve(cfg, echo=lambda line: typer.echo(line, err=True))
-    if json_out:
-        emit_json(report)
-    else:
-        for c in report["checks"]:
-            mark = "SKIP" if c.get("skipped") else "PASS" if c["passed"] else "FAIL"
-            typer.echo(f"[{mark}] {c['name']}: {c['value']} {c['op']} {c['limit']}" + (f" ({c['skipped']})" if c.get("skipped") else ""))
-        typer.echo(f"report: {out / 'report.json'}  ({report['status']}; stopped by {report['sim']['stopped_by']})")
+    print_flight(report, out, json_out, note=f"; stopped by {report['sim']['stopped_by']}")
     raise typer.Exit(EXIT_OK if report["passed"] else EXIT_CHECK_FAILED)

@@ -166,8 +166,8 @@ class Endpoints:
     live_url: str | None
 
     def lines(self) -> list[str]:
-        out = [f"MAVLink API link:  UDP {self.api_udp_port}  (MAVSDK: udpin://0.0.0.0:{self.api_udp_port}, "
-               f"pymavlink: udpin:0.0.0.0:{self.api_udp_port})",
+        out = [(f"MAVLink API link:  UDP {self.api_udp_port}  (MAVSDK: udpin://0.0.0.0:{self.api_udp_port}, "
+                f"pymavlink: udpin:0.0.0.0:{self.api_udp_port})"),
                f"ground station:    UDP {self.gcs_udp_port}  (QGroundControl listens there by default)"]
         if self.live_url:
             out.append(f"live view:         {self.live_url}  (Foxglove: Open connection > Foxglove WebSocket)")
@@ -182,7 +182,7 @@ class _Stop:
         self.signal: str | None = None
         self._saved: dict = {}
 
-    def _on(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
+    def _on(self, signum, frame) -> None:
         if self.signal is None:
             self.signal = signal.Signals(signum).name
         self.event.set()

@@ -26,16 +26,19 @@ import numpy as np
 
 from harness.logs.schema import (
     AdcRecord,
+    ChecksRecord,
     FlowRecord,
     ImageRecord,
     ImuRecord,
     LogError,
     MsgType,
     OdometryRecord,
+    PathRecord,
     PointsRecord,
     RangeRecord,
     Record,
     SarWindowRecord,
+    Topic,
     UnknownRecord,
     typestore,
 )
@@ -179,6 +182,16 @@ def _to_record(topic: str, msgtype: str, t_s: float, msg) -> Record | None:
     if msgtype == MsgType.SAR_WINDOW.value:
         return SarWindowRecord(t_s, bool(msg.accepted), str(msg.reason), float(msg.t_start_s), float(msg.t_end_s),
                                int(msg.n_frames))
+    if msgtype == MsgType.PATH.value and topic in (Topic.TRUTH_PATH.value, Topic.AUTOPILOT_PATH.value):
+        poses = msg.poses
+        t = np.array([ps.header.stamp.sec + 1e-9 * ps.header.stamp.nanosec for ps in poses], float)
+        p = np.array([_xyz(ps.pose.position) for ps in poses], float).reshape(-1, 3)
+        q = np.array([_xyzw(ps.pose.orientation) for ps in poses], float).reshape(-1, 4)
+        return PathRecord(topic, t_s, t, p, q, str(msg.header.frame_id))
+    if msgtype == MsgType.STRING.value and topic == Topic.CHECKS.value:
+        import json
+
+        return ChecksRecord(t_s, json.loads(msg.data))
     return None
 
 

@@ -251,6 +251,26 @@ class SarWindowRecord:
 
 
 @dataclass(frozen=True)
+class PathRecord:
+    """A path: poses ``p_T3`` [m] and ``q_T4`` (x, y, z, w) at times ``t_T`` [s] in ``frame_id``."""
+
+    topic: str
+    t_s: float
+    t_T: np.ndarray
+    p_T3: np.ndarray
+    q_T4: np.ndarray
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class ChecksRecord:
+    """The live figures and checks of a flight at ``t_s`` (``/checks``, JSON)."""
+
+    t_s: float
+    doc: dict
+
+
+@dataclass(frozen=True)
 class UnknownRecord:
     """A message whose type the reader does not know (kept raw, counted in the warnings)."""
 
@@ -261,4 +281,4 @@ class UnknownRecord:
 
 
 Record = (ImuRecord | PointsRecord | AdcRecord | FlowRecord | RangeRecord | OdometryRecord
-          | ImageRecord | SarWindowRecord | UnknownRecord)
+          | ImageRecord | SarWindowRecord | PathRecord | ChecksRecord | UnknownRecord)

@@ -207,8 +207,6 @@ def serve(cfg: ServeConfig, echo: Callable[[str], None] = log.warning,
     endpoints once clients can connect. Raises FlightSetupError for bad settings or a busy port,
     before anything starts.
     """
-    from harness.autopilots.embedded.mavlink_face import MavlinkFace
-
     if not (math.isfinite(cfg.speed_factor) and 0 < cfg.speed_factor <= SPEED_FACTOR_MAX):
         raise FlightSetupError(f"speed factor must be in (0, {SPEED_FACTOR_MAX:g}], got {cfg.speed_factor}")
     fcfg = cfg.fly_config()
@@ -217,6 +215,16 @@ def serve(cfg: ServeConfig, echo: Callable[[str], None] = log.warning,
     mission_mod = types.SimpleNamespace(CHECKS=checks, DEFAULTS={})
     stop = _Stop()
     stop.install()  # before anything starts: a Ctrl-C during the start-up is a stop like any other
+    try:
+        return _serve(cfg, fcfg, mission_mod, stop, echo, on_ready)
+    finally:
+        stop.restore()
+
+
+def _serve(cfg: ServeConfig, fcfg: FlyConfig, mission_mod, stop: _Stop, echo, on_ready) -> dict:
+    from harness.autopilots.embedded.mavlink_face import MavlinkFace
+
+    checks = mission_mod.CHECKS
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t_wall = time.monotonic()
@@ -265,17 +273,14 @@ def serve(cfg: ServeConfig, echo: Callable[[str], None] = log.warning,
         stop.event.set()
         stack.close_io()
         gcs.stop()
-    try:
-        phases.close(sim.t_s)
-        stack.rec.phases, stack.rec.frames = phases.phases, sim.frames
-        status = "completed" if physics.error is None else f"simulation failed: {physics.error!r}"
-        report = embedded_report(fcfg, mission_mod, stack, status, time.monotonic() - t_wall,
-                                 extra={"sim": {"free_running": True, "speed_factor": cfg.speed_factor,
-                                                "stopped_by": stopped_by, "took_off": phases.took_off,
-                                                "api_udp_port": API_PORT_BASE + cfg.instance,
-                                                "gcs_udp_port": GCS_PORT_BASE + cfg.instance,
-                                                "mavlink_received": {"api": dict(sorted(api.received.items())),
-                                                                     "gcs": dict(sorted(gcs.received.items()))}}})
-    finally:
-        stop.restore()
+    phases.close(sim.t_s)
+    stack.rec.phases, stack.rec.frames = phases.phases, sim.frames
+    status = "completed" if physics.error is None else f"simulation failed: {physics.error!r}"
+    report = embedded_report(fcfg, mission_mod, stack, status, time.monotonic() - t_wall,
+                             extra={"sim": {"free_running": True, "speed_factor": cfg.speed_factor,
+                                            "stopped_by": stopped_by, "took_off": phases.took_off,
+                                            "api_udp_port": API_PORT_BASE + cfg.instance,
+                                            "gcs_udp_port": GCS_PORT_BASE + cfg.instance,
+                                            "mavlink_received": {"api": dict(sorted(api.received.items())),
+                                                                 "gcs": dict(sorted(gcs.received.items()))}}})
     return report

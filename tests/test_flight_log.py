@@ -63,6 +63,10 @@ def _write_all(path: Path, rng: np.random.Generator, n: int = 20) -> dict:
             truth["map"].append(occ)
             for topic in (Topic.MAP_UNET, Topic.MAP_CFAR, Topic.MAP_LIDAR):
                 w.write_occupancy_grid(topic, t, occ, 0.2, (-3.0 + k, 1.5))
+            tt = np.linspace(0.0, t, 3)
+            for topic in (Topic.TRUTH_PATH, Topic.AUTOPILOT_PATH):
+                w.write_path(topic, t, tt, np.stack([p, p + 1, p + 2]), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+            w.write_checks(t, {"t_s": t, "checks": [{"name": "max tilt", "passed": k % 2 == 0}]})
     return truth
 
 
@@ -100,6 +104,10 @@ def test_round_trip_every_topic_lossless(tmp_path, rng):
     imu = d[Topic.IMU.value][0]
     assert isinstance(imu, ImuRecord) and imu.q_NB_xyzw is not None
     np.testing.assert_allclose(imu.accel_B_m_s2, [0.1, 0.2, -9.8])
+    path = d[Topic.AUTOPILOT_PATH.value][-1]
+    np.testing.assert_allclose(path.t_T, np.linspace(0.0, 1.9, 3))
+    np.testing.assert_array_equal(path.p_T3[0], [19, -19, -2.0])
+    assert [c.doc["checks"][0]["passed"] for c in d[Topic.CHECKS.value][:3]] == [True, False, True]
 
 
 def test_standard_tools_open_it(tmp_path, rng):

@@ -52,6 +52,9 @@ class Topic(str, Enum):
     MAP_UNET = "/map/unet"
     MAP_CFAR = "/map/cfar"
     MAP_LIDAR = "/map/lidar"
+    TRUTH_PATH = "/truth/path"
+    AUTOPILOT_PATH = "/autopilot/path"
+    CHECKS = "/checks"
 
 
 class MsgType(str, Enum):
@@ -66,6 +69,8 @@ class MsgType(str, Enum):
     OPTICAL_FLOW = "uavsar_msgs/msg/OpticalFlow"
     SAR_WINDOW = "uavsar_msgs/msg/SarWindow"
     OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
+    PATH = "nav_msgs/msg/Path"
+    STRING = "std_msgs/msg/String"
 
 
 TOPIC_TYPES: dict[Topic, MsgType] = {
@@ -84,6 +89,9 @@ TOPIC_TYPES: dict[Topic, MsgType] = {
     Topic.MAP_UNET: MsgType.OCCUPANCY_GRID,
     Topic.MAP_CFAR: MsgType.OCCUPANCY_GRID,
     Topic.MAP_LIDAR: MsgType.OCCUPANCY_GRID,
+    Topic.TRUTH_PATH: MsgType.PATH,
+    Topic.AUTOPILOT_PATH: MsgType.PATH,
+    Topic.CHECKS: MsgType.STRING,
 }
 """The message type each of our topics carries."""
 
@@ -267,6 +275,26 @@ class OccupancyGridRecord:
 
 
 @dataclass(frozen=True)
+class PathRecord:
+    """A path: poses ``p_T3`` [m] and ``q_T4`` (x, y, z, w) at times ``t_T`` [s] in ``frame_id``."""
+
+    topic: str
+    t_s: float
+    t_T: np.ndarray
+    p_T3: np.ndarray
+    q_T4: np.ndarray
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class ChecksRecord:
+    """The live figures and checks of a flight at ``t_s`` (``/checks``, JSON)."""
+
+    t_s: float
+    doc: dict
+
+
+@dataclass(frozen=True)
 class UnknownRecord:
     """A message whose type the reader does not know (kept raw, counted in the warnings)."""
 
@@ -277,4 +305,4 @@ class UnknownRecord:
 
 
 Record = (ImuRecord | PointsRecord | AdcRecord | FlowRecord | RangeRecord | OdometryRecord
-          | ImageRecord | SarWindowRecord | OccupancyGridRecord | UnknownRecord)
+          | ImageRecord | SarWindowRecord | OccupancyGridRecord | PathRecord | ChecksRecord | UnknownRecord)

@@ -119,13 +119,13 @@ def test_standard_tools_open_it(tmp_path, rng):
     _write_all(path, rng, n=5)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    assert summary.statistics.message_count == 5 * 14  # 14 topics per step
+    assert summary.statistics.message_count == 5 * 17  # 17 topics per step
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     with AnyReader([path], default_typestore=typestore()) as ar:
         msgs = list(ar.messages())
         conn, _, raw = next(m for m in msgs if m[0].topic == Topic.RADAR_DOWN_ADC.value)
         cube = ar.deserialize(raw, conn.msgtype)
-    assert len(msgs) == 70 and cube.n_samples == 8
+    assert len(msgs) == 85 and cube.n_samples == 8
 
 
 def test_no_imu_orientation_and_bad_inputs(tmp_path):

@@ -113,3 +113,30 @@ def test_free_running_flight_still_flies(tmp_path):
     # one 0.8 m pass is too short for the synthetic-array acceptance check; the rest must hold
     assert failed <= {"synthetic-array acceptance over the passes"}, _failed(report)
     assert report["odometry"]["velocity_mae_m_s"] < 0.05
+
+
+def test_lateral_pass_on_radar_velocity_aiding(tmp_path):
+    """``--radar-aiding velocity``: the front radar's 3-D velocity in its own frame goes to the EKF
+    (with the mount's extrinsics) instead of flow; the down range still gives the height. The pass
+    keeps the mission's checks and the velocity against truth; flow is not fused at all."""
+    from uavsar.measurements import RadarAiding
+
+    cfg = FlyConfig(mission="lateral_pass", backend=Backend.EMBEDDED, out=tmp_path, seed=1, instance=INSTANCE,
+                    radar_aiding=RadarAiding.VELOCITY, mission_params={"passes": 2}, progress=False, max_rtf=8.0,
+                    log=False, images=0, pointcloud_checkpoint="none")
+    report = fly(cfg)
+    assert report["status"] == "completed" and report["radar_aiding"] == "velocity", _failed(report)
+    assert report["passed"], _failed(report)
+    # the same bound as the mission's own velocity check, against truth from this flight
+    assert report["odometry"]["velocity_mae_m_s"] < 0.05
+    fusion = report["fusion"]
+    assert "flow" not in fusion, fusion
+    rv = fusion["radar_velocity"]
+    print("radar_velocity fusion:", json.dumps(rv))
+    assert rv["counts"]["resets"] == 0 and rv["dof"] == 3
+    # 10 Hz over the flight; measured 0.92 of the valid scans fused (seed 1): the rest are gated
+    # outliers (the lab's walker, multipath), each counted, none a reset
+    assert rv["fused_fraction_of_valid"] >= 0.85 and rv["counts"]["fused"] > 100, rv
+    # a consistent filter: the median NIS of the tested updates near chi2(3)'s median (2.37); a loose
+    # band, the solver's covariance being a fit's, not the truth's
+    assert 0.5 <= rv["nis_median"] <= 6.0, rv

@@ -56,6 +56,8 @@ from typing import Protocol
 import numpy as np
 from scipy.stats import f as f_dist
 
+from uavsar.measurements import RadarVelocityMeasurement
+
 
 class EgoSolver(str, Enum):
     """Registered ego-velocity solvers."""
@@ -794,3 +796,11 @@ def estimate_ego_velocity(
         v_R_m_s=v, covariance=cov, inliers=inliers, quality=estimate_quality(ratio, cov), valid=True, reason="",
         solver=name, **common,
     )
+
+
+def radar_velocity_measurement(t_s: float, est: VelocityEstimate) -> RadarVelocityMeasurement:
+    """``est`` as the EKF's radar-velocity measurement at ``t_s`` (its validity time): the velocity
+    and the solver's covariance as they are; an invalid estimate stays invalid (never a number)."""
+    return RadarVelocityMeasurement(t_s=float(t_s), v_R_m_s=np.asarray(est.v_R_m_s, float),
+                                    covariance_m2_s2=np.asarray(est.covariance, float), valid=bool(est.valid),
+                                    reason=est.reason, quality=float(est.quality))

@@ -9,8 +9,22 @@ nothing (or quality 0) for it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
+
+
+class RadarAiding(str, Enum):
+    """How the front radar's ego-velocity reaches an EKF.
+
+    ``FLOW``: as optical flow with the down radar's range (the paper's form, what PX4 flights
+    send); ``VELOCITY``: as what it is, the 3-D velocity of the radar's mount in the radar frame
+    (:class:`RadarVelocityMeasurement`) with the solver's covariance (no down range, no level
+    platform needed; a down range is still fused for height where there is one).
+    """
+
+    FLOW = "flow"
+    VELOCITY = "velocity"
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,8 @@ def fly(
                                           help="Commanded lateral speed [m/s] (mission parameter speed_m_s)."),
     param: list[str] = typer.Option([], "--param", help="Mission parameter KEY=VALUE (repeatable; a key of the mission's DEFAULTS)."),
     aiding: str = typer.Option("emulated", help="emulated (radar emulator + estimators) or truth (noisy truth)."),
+    radar_aiding: str = typer.Option("flow", help="How the front radar's velocity reaches the EKF: flow (with the "
+                                                  "down range, the paper's form) or velocity (3-D, embedded only)."),
     out: Path = typer.Option(Path("runs/fly"), help="Output directory (an earlier flight's results there need --force)."),
     max_rtf: float = typer.Option(4.0, min=L.MAX_RTF_MIN, max=L.MAX_RTF_MAX, help="Cap on the real-time factor (free-running only)."),
     lockstep: bool = typer.Option(True, help="Embedded: the simulation moves only while the mission waits "
@@ -37,6 +39,7 @@ def fly(
     from harness.flight.fly import Backend, FlyConfig, default_backend
     from harness.flight.fly import fly as run_fly
     from harness.world.sim import AidingMode
+    from uavsar.measurements import RadarAiding
 
     params = parse_params(param)
     if speed is not None:
@@ -46,12 +49,16 @@ def fly(
         fail(f"--backend {backend!r}: use {' or '.join(b.value for b in Backend)}")
     if aiding not in {a.value for a in AidingMode}:
         fail(f"--aiding {aiding!r}: use {' or '.join(a.value for a in AidingMode)}")
+    if radar_aiding not in {a.value for a in RadarAiding}:
+        fail(f"--radar-aiding {radar_aiding!r}: use {' or '.join(a.value for a in RadarAiding)}")
+    if radar_aiding != RadarAiding.FLOW.value and backend != Backend.EMBEDDED.value:
+        fail(f"--radar-aiding {radar_aiding}: embedded only so far (PX4 is sent flow and range)")
     if live and backend != Backend.EMBEDDED.value:
         fail("--live: the live view serves the embedded backend's flights (not yet PX4's)")
     if px4 is not None and backend != Backend.PX4.value:
         fail(f"--px4 does not apply to --backend {backend} (only to --backend px4)")
     cfg = FlyConfig(mission=mission, backend=Backend(backend), px4_path=px4, scene=scene, seed=seed, mission_params=params,
-                    out=out, aiding=AidingMode(aiding), max_rtf=max_rtf, progress=True, instance=instance,
+                    out=out, aiding=AidingMode(aiding), radar_aiding=RadarAiding(radar_aiding), max_rtf=max_rtf, progress=True, instance=instance,
                     lockstep=lockstep, pointcloud_checkpoint=pointcloud, force=force, live=live)
     report = run_fly(cfg)
     print_flight(report, out, json_out)

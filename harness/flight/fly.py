@@ -24,6 +24,7 @@ from enum import Enum
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from harness.autopilots.px4.discover import MAX_INSTANCE
 from harness.flight.checks import evaluate_checks
@@ -32,6 +33,7 @@ from harness.flight.record import FlightRecord
 from harness.flight.report import odometry, sar_windows, stability
 from harness.world.sim import AidingMode, Fault, SimConfig, Simulation
 from radar_emulator.adc import Impairments
+from uavsar.measurements import RadarAiding
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +57,10 @@ class FlyConfig:
     mission_params: dict = field(default_factory=dict)
     out: Path = Path("runs/fly")
     aiding: AidingMode = AidingMode.EMULATED
+    radar_aiding: RadarAiding = RadarAiding.FLOW
+    """How the front radar's velocity reaches the embedded EKF: as flow with the down range (the
+    paper's form, what PX4 is sent) or as its 3-D velocity in the radar frame (``docs/logs.md``).
+    PX4: flow only so far (external-vision velocity is issue #19's PX4 half)."""
     max_rtf: float = 4.0
     instance: int = 0
     faults: tuple[Fault, ...] = ()
@@ -216,6 +222,9 @@ def check_stack_setup(cfg: FlyConfig) -> None:
     from harness.outputs.files import OutputError, prepare_out_dir
     from radar_emulator.scene import SceneError, load_scene
 
+    if cfg.backend is Backend.PX4 and RadarAiding(cfg.radar_aiding) is not RadarAiding.FLOW:
+        raise FlightSetupError("radar aiding 'velocity' is embedded-only so far: PX4 is sent flow and range "
+                               "(external-vision velocity for ekf2 is not built yet); use --radar-aiding flow")
     if not 0 <= cfg.instance <= MAX_INSTANCE:
         raise FlightSetupError(f"instance {cfg.instance} out of range 0..{MAX_INSTANCE} (MAVLink port 14540 + instance)")
     for name in ("max_rtf", "deadline_s"):
@@ -307,13 +316,18 @@ def embedded_stack(cfg: FlyConfig, checks=(), wall_clock=None, metadata: dict | 
     from harness.autopilots.embedded.ekf import EkfParams
     from harness.autopilots.embedded.mavlink_face import attach_mavlink
 
+    front = sim.config.front_mount
+    q_BR = Rotation.from_matrix(np.asarray(front.R_BR, float)).as_quat()  # x, y, z, w
     ekf = EkfParams(**{"range_pos_B_m": tuple(float(x) for x in sim.config.down_mount.p_BR_B),
+                       "radar_pos_B_m": tuple(float(x) for x in front.p_BR_B),
+                       "radar_q_BR_xyzw": tuple(float(x) for x in q_BR / np.linalg.norm(q_BR)),
                        "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
     # in lockstep the autopilot's dual-clock timeouts (offboard loss, auto-disarm) run on the vehicle
     # clock alone: a loaded host must not change what the vehicle does
     if wall_clock is None:
         wall_clock = (lambda: sim.t_s) if cfg.lockstep else time.monotonic
-    ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin), vehicle_params=sim.vehicle.params,
+    ap = EmbeddedAutopilot(AutopilotParams(ekf=ekf, origin=sim.vehicle.origin, radar_aiding=cfg.radar_aiding),
+                           vehicle_params=sim.vehicle.params,
                            wall_clock=wall_clock)
     out = Path(cfg.out)
     live = live_flight = None
@@ -350,6 +364,7 @@ def embedded_report(cfg: FlyConfig, mission_mod, stack: EmbeddedStack, status: s
     flight log and the live view and writes the outputs. ``extra``: more top-level report keys."""
     sim, rec, recorder = stack.sim, stack.rec, stack.recorder
     report = build_report(cfg, mission_mod, sim, rec, status, wall_s, px4_version=None, events=stack.ap.events)
+    report["fusion"] = stack.ap.fusion_summary()  # per aiding source: status counts, fused NIS against its dof
     report.update(extra or {})
     if stack.physics.error is not None:
         report["status"] = f"simulation failed: {stack.physics.error!r}"
@@ -484,6 +499,7 @@ def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord
         "scene": cfg.scene,
         "seed": cfg.seed,
         "aiding": cfg.aiding.value,
+        "radar_aiding": RadarAiding(cfg.radar_aiding).value,
         "mission_params": {**getattr(mission_mod, "DEFAULTS", {}), **cfg.mission_params},
         "status": status,
         "sim_time_s": sim.t_s,

@@ -17,6 +17,7 @@ import numpy as np
 from harness.logs.reader import FlightLogReader, LogWarning
 from harness.logs.schema import AdcRecord, LogError, Topic
 from uavsar.ego_velocity import EgoSolver, EgoVelocityParams
+from uavsar.measurements import RadarAiding
 
 log = logging.getLogger(__name__)
 
@@ -34,16 +35,8 @@ class EkfBackend(str, Enum):
     PX4 = "px4"
 
 
-class Aiding(str, Enum):
-    """How the front radar's ego-velocity reaches the EKF.
-
-    ``FLOW``: as optical flow with the down radar's range (the paper's form, what PX4 flights
-    send); ``VELOCITY``: as what it is, the 3-D velocity of the radar's mount in the radar frame
-    with the solver's covariance (no down range, no level platform needed).
-    """
-
-    FLOW = "flow"
-    VELOCITY = "velocity"
+Aiding = RadarAiding
+"""How the front radar's ego-velocity reaches the EKF (`uavsar.measurements.RadarAiding`)."""
 
 
 @dataclass(frozen=True)

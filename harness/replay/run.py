@@ -39,6 +39,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from harness.autopilots.embedded.consistency import fusion_summary
 from harness.logs.schema import AdcRecord
 from harness.replay.figures import err_stats, interp_truth, odometry_figures
 from harness.replay.inputs import (
@@ -52,8 +53,14 @@ from harness.replay.inputs import (
     load_inputs,
 )
 from harness.replay.px4 import Px4ReplayConfig, replay_px4
-from uavsar.ego_velocity import BEST_SOLVER, EgoSolver, EgoVelocityParams, estimate_ego_velocity
-from uavsar.measurements import RadarVelocityMeasurement, RangeMeasurement
+from uavsar.ego_velocity import (
+    BEST_SOLVER,
+    EgoSolver,
+    EgoVelocityParams,
+    estimate_ego_velocity,
+    radar_velocity_measurement,
+)
+from uavsar.measurements import RangeMeasurement
 
 log = logging.getLogger(__name__)
 
@@ -296,45 +303,6 @@ MOVING_SPEED_M_S = 0.1
 Doppler bins of the IWR6843 / IWR1843 presets): the consistency figures are taken from the first
 to the last such scan, the rig's still start and end left out."""
 
-_DOF = {"flow": 2, "range": 1, "baro": 1, "mag": 1, "radar_velocity": 3}
-
-
-def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray | None = None) -> dict:
-    """Per aiding source: counts (fused / gated / invalid / resets and the rest), the fraction of
-    valid measurements fused, and the NIS of the tested ones (fused or gated) against its chi-square:
-    the mean with its 95 % band for that many samples (``chi2(n dof) / n``) and the share of samples
-    inside the single-sample 95 % band."""
-    from scipy.stats import chi2
-
-    out: dict = {}
-    for name, f in fusion.items():
-        st = Counter(f["status"])
-        dof = _DOF.get(name, 1)
-        nis = np.array(f["nis"], float)
-        status = np.array(f["status"])
-        tested = np.isin(status, ["fused", "rejected_gate"]) & np.isfinite(nis)
-        n_valid = int(sum(v for k, v in st.items() if k not in ("invalid", "low_quality", "out_of_range")))
-        fused = st.get("fused", 0) + st.get("reset", 0) + st.get("initialised", 0)
-        band1 = [float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))]
-        n = int(tested.sum())
-        rec = {
-            "counts": {"fused": st.get("fused", 0), "gated": st.get("rejected_gate", 0), "invalid": st.get("invalid", 0),
-                       "resets": st.get("reset", 0),
-                       **{k: v for k, v in st.items() if k not in ("fused", "rejected_gate", "invalid", "reset")}},
-            "n": int(len(status)), "n_valid": n_valid,
-            "fused_fraction_of_valid": float(fused / n_valid) if n_valid else float("nan"),
-            "dof": dof, "nis_n": n,
-            "nis_mean": float(nis[tested].mean()) if n else float("nan"),
-            "nis_median": float(np.median(nis[tested])) if n else float("nan"),
-            "nis_mean_band_95": [float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)] if n else [],
-            "nis_band_95": band1,
-            "nis_inside_band_fraction": float(np.mean((nis[tested] >= band1[0]) & (nis[tested] <= band1[1]))) if n else float("nan"),
-        }
-        if name == "radar_velocity" and valid_scans is not None:
-            rec["n_valid_scans"] = int(np.sum(valid_scans))
-            rec["fused_fraction_of_valid_scans"] = float(fused / max(int(np.sum(valid_scans)), 1))
-        out[name] = rec
-    return out
 
 
 def consistency(out: dict, inp: ReplayInputs, fusion: dict, aiding: Aiding, valid: np.ndarray,
@@ -521,10 +489,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
             res = ekf.fuse_flow(flow)
             flow_status[_status(res)] += 1
         else:
-            res = ekf.fuse_radar_velocity(RadarVelocityMeasurement(
-                t_s=float(scan_valid_t[s]), v_R_m_s=np.asarray(est.v_R_m_s, float),
-                covariance_m2_s2=np.asarray(est.covariance, float), valid=bool(est.valid), reason=est.reason,
-                quality=float(est.quality)))
+            res = ekf.fuse_radar_velocity(radar_velocity_measurement(float(scan_valid_t[s]), est))
         record(res)
         if hasattr(ekf, "set_landed"):
             # zero-velocity updates: the radar sees the rig at rest -> the EKF's on-ground fusion

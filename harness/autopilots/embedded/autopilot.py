@@ -6,7 +6,7 @@ The simulation loop calls, for every physics step (250 Hz)::
     ap.on_imu(out.imu)
     if out.baro is not None: ap.on_baro(out.baro)
     if out.mag is not None:  ap.on_mag(out.mag)
-    if out.radar is not None:
+    if out.radar is not None:   # flow, or the radar's 3-D velocity (AutopilotParams.radar_aiding)
         ap.on_flow(out.radar.flow); ap.on_range(out.radar.range)
     u = ap.motor_command(out.state.t_s)
 
@@ -26,10 +26,12 @@ from typing import Callable
 import numpy as np
 
 from harness.autopilots.embedded.commander import Commander, CommanderParams, CommandResult, FlightMode, LandedState
+from harness.autopilots.embedded.consistency import fusion_summary
 from harness.autopilots.embedded.control import Controller, ControlParams, Setpoint
 from harness.autopilots.embedded.ekf import Ekf, EkfParams, EkfState, FusionResult
 from harness.world.vehicle import G0_M_S2, GeoOrigin, VehicleParams
-from uavsar.measurements import FlowMeasurement, RangeMeasurement
+from uavsar.ego_velocity import radar_velocity_measurement
+from uavsar.measurements import FlowMeasurement, RadarAiding, RadarVelocityMeasurement, RangeMeasurement
 
 __all__ = ["AutopilotParams", "Odometry", "EmbeddedAutopilot"]
 
@@ -40,14 +42,18 @@ class AutopilotParams:
 
     ``origin`` is the geodetic origin of the EKF's NED frame (MAVLink global positions and
     lat/lon mission items are converted with it); it should be the vehicle's ``GeoOrigin``.
+    ``radar_aiding``: how the front radar's velocity reaches the EKF (`RadarAiding`: as flow, the
+    paper's form, or as its 3-D velocity with ``ekf.radar_pos_B_m`` / ``ekf.radar_q_BR_xyzw``).
     """
 
     ekf: EkfParams = field(default_factory=EkfParams)
     control: ControlParams = field(default_factory=ControlParams)
     commander: CommanderParams = field(default_factory=CommanderParams)
     origin: GeoOrigin = field(default_factory=GeoOrigin)
+    radar_aiding: RadarAiding = RadarAiding.FLOW
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "radar_aiding", RadarAiding(self.radar_aiding))
         for name, typ in (("ekf", EkfParams), ("control", ControlParams), ("commander", CommanderParams), ("origin", GeoOrigin)):
             if not isinstance(getattr(self, name), typ):
                 raise TypeError(f"AutopilotParams.{name} must be a {typ.__name__}, got {type(getattr(self, name)).__name__}")
@@ -118,6 +124,7 @@ class EmbeddedAutopilot:
         self.face = None
         self.fusion_log: list[FusionResult] = []
         self.keep_fusion_log = False
+        self._fusion: dict[str, dict[str, list]] = {}  # sensor -> {"status": [...], "nis": [...]}: every update
 
     # ------------------------------------------------------------------ sensors
     def on_imu(self, sample) -> None:
@@ -141,12 +148,20 @@ class EmbeddedAutopilot:
         with self.lock:
             return self._log(self.ekf.fuse_flow(meas))
 
+    def on_radar_velocity(self, meas: RadarVelocityMeasurement) -> FusionResult:
+        """The front radar's 3-D velocity in its own frame (10 Hz, stamped at its validity time)."""
+        with self.lock:
+            return self._log(self.ekf.fuse_radar_velocity(meas))
+
     def on_range(self, meas: RangeMeasurement) -> FusionResult:
         """Downward range (10 Hz)."""
         with self.lock:
             return self._log(self.ekf.fuse_range(meas))
 
     def _log(self, r: FusionResult) -> FusionResult:
+        f = self._fusion.setdefault(r.sensor, {"status": [], "nis": []})
+        f["status"].append(r.status.value)
+        f["nis"].append(r.nis)
         if self.keep_fusion_log:
             self.fusion_log.append(r)
         return r
@@ -160,9 +175,21 @@ class EmbeddedAutopilot:
         if out.mag is not None:
             self.on_mag(out.mag)
         if out.radar is not None:
-            self.on_flow(out.radar.flow)
+            if self.params.radar_aiding is RadarAiding.VELOCITY:
+                if out.radar.velocity is not None:  # None: no frame at all (an outage)
+                    self.on_radar_velocity(radar_velocity_measurement(out.radar.t_mid_s, out.radar.velocity))
+            else:
+                self.on_flow(out.radar.flow)
             self.on_range(out.radar.range)
         return self.motor_command(out.state.t_s)
+
+    def fusion_summary(self) -> dict:
+        """Per aiding source (``flow``, ``radar_velocity``, ``range``, ``baro``, ``mag``): status
+        counts, the share of valid measurements fused, and the NIS of the tested updates against
+        its chi-square band (`harness.autopilots.embedded.consistency.fusion_summary`, as replays
+        report it)."""
+        with self.lock:
+            return fusion_summary({k: self._fusion[k] for k in sorted(self._fusion)})
 
     # ------------------------------------------------------------------ control
     def motor_command(self, t_s: float) -> np.ndarray:

@@ -173,6 +173,67 @@ def signal_scale(radar: RadarConfig) -> float:
     return float(np.sqrt(2.0 / n0_w) * radar.rf.noise_rms_lsb)
 
 
+@dataclass(frozen=True)
+class FrameSetup:
+    """What both synthesis paths (samples here, range bins in ``radar_emulator.range_domain``) share
+    for one frame: chirp times, the radar's per-chirp poses, the scatterers (with their floor
+    ghosts) and each one's amplitude [LSB] from the radar equation at the frame's mid chirp."""
+
+    t_CT: np.ndarray
+    """Absolute start of each (loop, TX) ADC window (C, T) [s]."""
+    p_CT3: np.ndarray
+    R_CT33: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    psi: np.ndarray
+    a_K: np.ndarray
+    """Tone amplitude of each scatterer (K,) float32 [LSB]."""
+    f_a: float
+    """Carrier at the first ADC sample [Hz]."""
+
+
+def prepare_frame(radar: RadarConfig, pose_fn, t0_s: float, scatterers, rng: np.random.Generator,
+                  impairments: Impairments) -> FrameSetup | None:
+    """Validate a frame's inputs and set it up; None when the frame is dropped (one draw of ``rng``
+    when ``drop_probability > 0``, the first draw of the frame in both paths)."""
+    if not np.isfinite(t0_s):
+        raise EmulatorError(f"frame time must be finite, got {t0_s}")
+    if impairments.drop_probability > 0 and rng.random() < impairments.drop_probability:
+        return None
+    C = radar.frame.n_loops
+    T = radar.array.n_tx
+    t_CT = t0_s + radar.chirp_times_s()  # (C, T)
+    p_N3, R_N33 = pose_fn(t_CT.reshape(-1))
+    p_N3 = np.asarray(p_N3, dtype=float)
+    R_N33 = np.asarray(R_N33, dtype=float)
+    if p_N3.shape != (C * T, 3) or R_N33.shape[-2:] != (3, 3):
+        raise EmulatorError(f"pose_fn must return (N, 3) and (N, 3, 3) for N={C * T}, got {p_N3.shape}, {R_N33.shape}")
+    if not (np.all(np.isfinite(p_N3)) and np.all(np.isfinite(R_N33))):
+        bad = np.flatnonzero(~np.isfinite(p_N3).all(axis=1) | ~np.isfinite(R_N33.reshape(R_N33.shape[0], -1)).all(axis=1))
+        t_bad = t_CT.reshape(-1)[bad[0]] if bad.size else t0_s
+        raise EmulatorError(f"{radar.name}: radar pose is not finite at t={t_bad:.6f} s")
+    R_N33 = np.broadcast_to(R_N33, (C * T, 3, 3))
+
+    pos, amp, vel, psi = _as_arrays(scatterers)
+    if impairments.multipath_gain_db is not None and pos.shape[0]:
+        pos, amp, vel, psi = _floor_ghosts(pos, amp, vel, psi, p_N3.mean(axis=0), impairments.multipath_gain_db)
+    p_CT3 = p_N3.reshape(C, T, 3)
+    R_CT33 = R_N33.reshape(C, T, 3, 3)
+    # amplitude from the radar equation at the frame's mid chirp (direction in the radar frame)
+    mid = C // 2
+    p_mid, R_mid = p_CT3[mid, 0], R_CT33[mid, 0]
+    rel = pos - p_mid
+    d_mid = np.maximum(np.linalg.norm(rel, axis=1), 1e-3)
+    u_R = (rel / d_mid[:, None]) @ R_mid
+    g = _gain_pattern_lin(radar, u_R)
+    p_t_w = 10 ** (radar.rf.tx_power_dbm / 10) * 1e-3
+    lam = radar.wavelength_m
+    p_r = p_t_w * g * g * lam**2 * amp**2 / ((4 * np.pi) ** 3 * d_mid**4)
+    a_K = (np.sqrt(p_r) * signal_scale(radar)).astype(np.float32)
+    f_a = radar.chirp.start_freq_hz + radar.chirp.slope_hz_per_s * radar.chirp.adc_start_time_s
+    return FrameSetup(t_CT, p_CT3, R_CT33, pos, vel, psi, a_K, float(f_a))
+
+
 def synthesize_adc(
     radar: RadarConfig,
     pose_fn: PoseFn | Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
@@ -193,64 +254,30 @@ def synthesize_adc(
     rng : noise source.
     impairments : thermal noise, quantisation, phase noise, ghosts, drops.
     """
-    if not np.isfinite(t0_s):
-        raise EmulatorError(f"frame time must be finite, got {t0_s}")
-    if impairments.drop_probability > 0 and rng.random() < impairments.drop_probability:
+    fs = prepare_frame(radar, pose_fn, t0_s, scatterers, rng, impairments)
+    if fs is None:
         return AdcFrame(radar.name, float(t0_s), None, 0, 0, dropped=True)
-
     C, V, S = radar.adc_shape
-    arr = radar.array
-    T, Rn = arr.n_tx, arr.n_rx
-    t_CT = t0_s + radar.chirp_times_s()  # (C, T)
-    p_N3, R_N33 = pose_fn(t_CT.reshape(-1))
-    p_N3 = np.asarray(p_N3, dtype=float)
-    R_N33 = np.asarray(R_N33, dtype=float)
-    if p_N3.shape != (C * T, 3) or R_N33.shape[-2:] != (3, 3):
-        raise EmulatorError(f"pose_fn must return (N, 3) and (N, 3, 3) for N={C * T}, got {p_N3.shape}, {R_N33.shape}")
-    if not (np.all(np.isfinite(p_N3)) and np.all(np.isfinite(R_N33))):
-        bad = np.flatnonzero(~np.isfinite(p_N3).all(axis=1) | ~np.isfinite(R_N33.reshape(R_N33.shape[0], -1)).all(axis=1))
-        t_bad = t_CT.reshape(-1)[bad[0]] if bad.size else t0_s
-        raise EmulatorError(f"{radar.name}: radar pose is not finite at t={t_bad:.6f} s")
-    R_N33 = np.broadcast_to(R_N33, (C * T, 3, 3))
-
-    pos, amp, vel, psi = _as_arrays(scatterers)
-    if impairments.multipath_gain_db is not None and pos.shape[0]:
-        pos, amp, vel, psi = _floor_ghosts(pos, amp, vel, psi, p_N3.mean(axis=0), impairments.multipath_gain_db)
-    K = pos.shape[0]
-
+    T, Rn = radar.array.n_tx, radar.array.n_rx
+    K = fs.pos.shape[0]
     adc = np.zeros((C, V, S), dtype=np.complex64)
     if K:
-        p_CT3 = p_N3.reshape(C, T, 3)
-        R_CT33 = R_N33.reshape(C, T, 3, 3)
         # order the scatterers by range rate, so that _beat_tones' groups are contiguous slices
-        span = t_CT[-1, -1] - t_CT[0, 0]
-        d0 = np.linalg.norm(pos - p_CT3[0, 0], axis=1)
-        d1 = np.linalg.norm(pos + vel * span - p_CT3[-1, -1], axis=1)
+        span = fs.t_CT[-1, -1] - fs.t_CT[0, 0]
+        d0 = np.linalg.norm(fs.pos - fs.p_CT3[0, 0], axis=1)
+        d1 = np.linalg.norm(fs.pos + fs.vel * span - fs.p_CT3[-1, -1], axis=1)
         order = np.argsort(d1 - d0, kind="stable")
-        pos, amp, vel, psi = pos[order], amp[order], vel[order], psi[order]
-        f_a = radar.chirp.start_freq_hz + radar.chirp.slope_hz_per_s * radar.chirp.adc_start_time_s
-        P_3VK, path_ref_K, dpath_CTK = _carrier_phasors(arr, p_CT3, R_CT33, t_CT - t0_s, pos, vel, f_a / C_M_S)
-
-        # amplitude from the radar equation at the frame's mid chirp (direction in the radar frame)
-        mid = C // 2
-        p_mid, R_mid = p_CT3[mid, 0], R_CT33[mid, 0]
-        rel = pos - p_mid
-        d_mid = np.maximum(np.linalg.norm(rel, axis=1), 1e-3)
-        u_R = (rel / d_mid[:, None]) @ R_mid
-        g = _gain_pattern_lin(radar, u_R)
-        p_t_w = 10 ** (radar.rf.tx_power_dbm / 10) * 1e-3
-        lam = radar.wavelength_m
-        p_r = p_t_w * g * g * lam**2 * amp**2 / ((4 * np.pi) ** 3 * d_mid**4)
-        a_K = (np.sqrt(p_r) * signal_scale(radar)).astype(np.float32)
-
-        adc = _beat_tones(radar, P_3VK=P_3VK, path_ref_K=path_ref_K, dpath_CTK=dpath_CTK, t_CT=t_CT, a_K=a_K, psi_K=psi, f_a=f_a,
-                          tol_rad=impairments.migration_tolerance_rad)
+        pos, vel, psi, a_K = fs.pos[order], fs.vel[order], fs.psi[order], fs.a_K[order]
+        P_3VK, path_ref_K, dpath_CTK = carrier_phasors(radar.array, fs.p_CT3, fs.R_CT33, fs.t_CT - t0_s, pos, vel,
+                                                       fs.f_a / C_M_S)
+        adc = _beat_tones(radar, P_3VK=P_3VK, path_ref_K=path_ref_K, dpath_CTK=dpath_CTK, t_CT=fs.t_CT, a_K=a_K, psi_K=psi,
+                          f_a=fs.f_a, tol_rad=impairments.migration_tolerance_rad)
 
     if impairments.phase_noise_rad_rms > 0:
         jitter = rng.normal(0.0, impairments.phase_noise_rad_rms, size=(C, T))
         adc *= np.exp(1j * np.repeat(jitter, Rn, axis=1)).astype(np.complex64)[:, :, None]
     if impairments.thermal_noise:
-        adc += _thermal_noise(adc.shape, radar.rf.noise_rms_lsb, rng)
+        adc += thermal_noise(adc.shape, radar.rf.noise_rms_lsb, rng)
     saturated = 0
     if impairments.quantize:
         adc, saturated = quantize_int16(adc, radar.rf.adc_bits)
@@ -264,7 +291,7 @@ def _f32(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
 
-def _thermal_noise(shape: tuple[int, ...], sigma: float, rng: np.random.Generator) -> np.ndarray:
+def thermal_noise(shape: tuple[int, ...], sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Complex white Gaussian noise, ``sigma`` rms per I and Q, complex64 of ``shape``.
 
     Drawn by torch's generator seeded from ``rng`` (one draw of it per frame, so a run stays
@@ -277,6 +304,27 @@ def _thermal_noise(shape: tuple[int, ...], sigma: float, rng: np.random.Generato
     return noise.numpy().view(np.complex64)[..., 0]
 
 
+def beat_model(radar: RadarConfig, path_ref_K: np.ndarray, dpath_CTK: np.ndarray, t_CT: np.ndarray,
+               f_a: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Each scatterer's beat frequency as a linear drift over the frame, ``f_k(t) = f_k + fdot_k (t - t_mid)``.
+
+    ``f_k = S path_k / c + f_D,k`` at the frame's middle ``t_mid`` (the mean chirp time), with the
+    two-way path ``path_ref_K + dpath_CTK`` averaged over the chirps and the Doppler shift
+    ``f_D = rate f_a / c`` from the path rate between the first and the last loop;
+    ``fdot_k = S rate_k / c`` [Hz/s]. Returns ``(f_mid_K, fdot_K, t_mid)``.
+    """
+    C = t_CT.shape[0]
+    K = path_ref_K.shape[0]
+    slope = radar.chirp.slope_hz_per_s
+    t_mid = float(t_CT.mean())
+    path_mid = path_ref_K + dpath_CTK.mean(axis=(0, 1))
+    span_s = t_CT[-1].mean() - t_CT[0].mean()
+    rate = (dpath_CTK[-1].mean(axis=0) - dpath_CTK[0].mean(axis=0)) / span_s if C > 1 else np.zeros(K)
+    f_mid = slope * path_mid / C_M_S + rate * f_a / C_M_S
+    fdot = slope * rate / C_M_S  # [Hz/s]
+    return f_mid, fdot, t_mid
+
+
 def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, psi_K, f_a: float,
                 tol_rad: float) -> np.ndarray:
     """``adc[c, v, n] = sum_k P[c, v, k] a_k exp(j (2 pi f_k(t_c) t_n + psi_k))`` with range migration.
@@ -284,7 +332,7 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
     Each scatterer's beat frequency drifts linearly over the frame,
     ``f_k(t_c) = f_k + fdot_k (t_c - t_mid)``, ``fdot_k = S (d path_k / dt) / c`` (its two-way path
     rate), on top of ``f_k = S path_k / c + f_D,k`` at the frame's middle, with ``path = 2 d_t``
-    (TX-to-scatterer and back: ``path_ref_K + dpath_CTK`` [m], as ``_carrier_phasors`` gives it). The
+    (TX-to-scatterer and back: ``path_ref_K + dpath_CTK`` [m], as ``carrier_phasors`` gives it). The
     scatterer's own phase ``psi_k`` is constant, so it rides on the tones (K, S) rather than on the
     carrier phasors (C, V, K). Scatterers are grouped by ``fdot``: one matrix product per group
     with the tones at the middle of the frame, then the group's drift applied as a (chirp, sample)
@@ -303,14 +351,8 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
     V = CV // C
     S = radar.chirp.n_samples
     t_n = radar.sample_times_s()
-    slope = radar.chirp.slope_hz_per_s
-    t_mid = t_CT.mean()
+    f_mid, fdot, t_mid = beat_model(radar, path_ref_K, dpath_CTK, t_CT, f_a)
     dt_CT = t_CT - t_mid
-    path_mid = path_ref_K + dpath_CTK.mean(axis=(0, 1))
-    span_s = t_CT[-1].mean() - t_CT[0].mean()
-    rate = (dpath_CTK[-1].mean(axis=0) - dpath_CTK[0].mean(axis=0)) / span_s if C > 1 else np.zeros(K)
-    f_mid = slope * path_mid / C_M_S + rate * f_a / C_M_S
-    fdot = slope * rate / C_M_S  # [Hz/s]
 
     import torch  # MKL's sgemm: 9.0 against numpy's (OpenBLAS) 11.4 ms for the frame's products here
 
@@ -356,7 +398,7 @@ def _beat_tones(radar: RadarConfig, *, P_3VK, path_ref_K, dpath_CTK, t_CT, a_K, 
     return adc
 
 
-def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
+def carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a, *, extra_phase=None, gauss: bool = True):
     """Carrier phasors ``exp(j 2 pi path / lambda_a)`` for every (chirp, TX, RX, scatterer).
 
     Distances are written against a reference: the TX antenna ``p_ref`` at the middle chirp and the
@@ -383,6 +425,10 @@ def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
     TX-and-back excursion ``2 D_t`` (C, T, K) float32 [m]: the TX-and-back path is their sum.
     The (C, T, R, K) passes run in torch on the returned buffer (fused multiply-add and
     divide-add; its cos and sin take 1.3 ms against numpy's 1.9 for 1.6 M values on one core here).
+
+    ``extra_phase(path_ref_K, dpath_CTK) -> (C, T, K)`` [rad], when given, is added to every
+    phasor's phase (broadcast over the RX); ``gauss=False`` leaves the third plane undefined
+    (the range-domain path multiplies by a real matrix and needs only cos and sin).
     """
     import torch
 
@@ -416,7 +462,10 @@ def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
     two_d = torch.add(_f32(2.0 * g_abs), D_t, alpha=2.0)[:, :, None, :]  # 2 d_t [m] (C, T, 1, K)
     inv_2d = torch.reciprocal(two_d)
     cyc = 2.0 * g_abs * inv_lambda_a  # 2 |g| / lambda_a [cycles], float64
-    base = torch.add(_f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)[:, :, None, :]  # [rad]
+    base = torch.add(_f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)  # [rad] (C, T, K)
+    if extra_phase is not None:  # a (C, T, K) phase [rad] the caller derives from the paths
+        base.add_(_f32(extra_phase(2.0 * g_abs, 2.0 * D_t.numpy())))
+    base = base[:, :, None, :]
 
     P_3CTRK = np.empty((3, C, T, Rn, K), dtype=np.float32)
     P = torch.from_numpy(P_3CTRK)
@@ -426,7 +475,8 @@ def _carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a):
     torch.addcdiv(base, n_r, den, value=k_rad, out=n_r)  # k (2 D_t + D_r) plus the reduced 2 |g| [rad]
     torch.cos(n_r, out=P[0])
     torch.sin(n_r, out=P[1])
-    torch.add(P[0], P[1], out=n_r)
+    if gauss:
+        torch.add(P[0], P[1], out=n_r)
     return P_3CTRK.reshape(3, C * T * Rn, K), 2.0 * g_abs, D_t.mul_(2.0).numpy()
 
 

@@ -426,7 +426,7 @@ def carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a, *, extra_
     The (C, T, R, K) passes run in torch on the returned buffer (fused multiply-add and
     divide-add; its cos and sin take 1.3 ms against numpy's 1.9 for 1.6 M values on one core here).
 
-    ``extra_phase(path_ref_K, dpath_CTK) -> (C, T, K)`` [rad], when given, is added to every
+    ``extra_phase(path_ref_K, dpath_CTK) -> (C, T, K)`` [rad] (array or tensor), when given, is added to every
     phasor's phase (broadcast over the RX); ``gauss=False`` leaves the third plane undefined
     (the range-domain path multiplies by a real matrix and needs only cos and sin).
     """
@@ -464,7 +464,7 @@ def carrier_phasors(arr, p_CT3, R_CT33, dt_CT, pos, vel, inv_lambda_a, *, extra_
     cyc = 2.0 * g_abs * inv_lambda_a  # 2 |g| / lambda_a [cycles], float64
     base = torch.add(_f32(2 * np.pi * (cyc - np.rint(cyc))), D_t, alpha=2.0 * k_rad)  # [rad] (C, T, K)
     if extra_phase is not None:  # a (C, T, K) phase [rad] the caller derives from the paths
-        base.add_(_f32(extra_phase(2.0 * g_abs, 2.0 * D_t.numpy())))
+        base.add_(torch.as_tensor(extra_phase(2.0 * g_abs, 2.0 * D_t.numpy()), dtype=torch.float32))
     base = base[:, :, None, :]
 
     P_3CTRK = np.empty((3, C, T, Rn, K), dtype=np.float32)

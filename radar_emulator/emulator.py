@@ -7,11 +7,25 @@ renders one frame from the radar's true per-chirp poses.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
 from radar_emulator.adc import AdcFrame, EmulatorError, Impairments, PoseFn, synthesize_adc
+from radar_emulator.range_domain import RangeFrame, RangeSynthesis, synthesize_range
 from uavsar.radar_config import RadarConfig
+
+
+class Domain(str, Enum):
+    """What a frame is made as: the ADC samples (the oracle, and what DCA1000 files hold) or
+    directly the range spectra (``radar_emulator.range_domain``), for consumers that start with a
+    range FFT."""
+
+    SAMPLES = "samples"
+    RANGE = "range"
+
+
+_RANGE_DEFAULT = RangeSynthesis()
 
 
 @dataclass(frozen=True)
@@ -50,6 +64,8 @@ class RadarEmulator:
         0.5 s synthetic array coherent).
     rng : noise source for this radar.
     impairments : thermal noise, quantisation, ghosts, phase noise, dropped frames.
+    domain : ``Domain.SAMPLES`` (``frame`` returns an ``AdcFrame``) or ``Domain.RANGE`` (a
+        ``RangeFrame`` with the range spectra of ``range_synthesis``' window and FFT length).
     """
 
     def __init__(
@@ -59,7 +75,14 @@ class RadarEmulator:
         rng: np.random.Generator,
         impairments: Impairments = Impairments(),
         params: EmulatorParams = EmulatorParams(),
+        domain: Domain | str = Domain.SAMPLES,
+        range_synthesis: RangeSynthesis = _RANGE_DEFAULT,
     ) -> None:
+        try:
+            self.domain = Domain(domain)
+        except ValueError:
+            raise EmulatorError(f"domain must be one of {[d.value for d in Domain]}, got {domain!r}") from None
+        self.range_synthesis = range_synthesis
         self.radar = radar
         self.scatterers = scatterers
         self.rng = rng
@@ -105,10 +128,14 @@ class RadarEmulator:
         self._cache = (1, p_W, R_WR, t_mid, scat)
         return scat
 
-    def frame(self, pose_fn: PoseFn, t0_s: float) -> AdcFrame:
-        """One frame starting at ``t0_s`` from the radar's poses ``pose_fn``."""
+    def frame(self, pose_fn: PoseFn, t0_s: float) -> AdcFrame | RangeFrame:
+        """One frame starting at ``t0_s`` from the radar's poses ``pose_fn``: an ``AdcFrame``, or a
+        ``RangeFrame`` in ``Domain.RANGE`` (the same draws of ``rng`` either way)."""
         scat = self._visible_cached(pose_fn, t0_s) if self.params.refresh_frames > 1 else self.visible(pose_fn, t0_s)
-        return synthesize_adc(self.radar, pose_fn, t0_s, _at_time(scat, t0_s + 0.5 * self.radar.chirp_loop_time_s, t0_s), self.rng, self.impairments)
+        scat = _at_time(scat, t0_s + 0.5 * self.radar.chirp_loop_time_s, t0_s)
+        if self.domain is Domain.RANGE:
+            return synthesize_range(self.radar, pose_fn, t0_s, scat, self.rng, self.impairments, self.range_synthesis)
+        return synthesize_adc(self.radar, pose_fn, t0_s, scat, self.rng, self.impairments)
 
 
 @dataclass(frozen=True)

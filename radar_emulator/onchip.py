@@ -591,7 +591,30 @@ def point_cloud(adc_CVS: np.ndarray, radar: RadarConfig, params: PointCloudParam
         An all-zero cube returns an empty cloud with ``reason="all-zero input"``.
     """
     x = _validate_cube(adc_CVS, radar)
-    rng = range_fft(x, params.range_window, params.n_fft_range)
+    return _point_cloud_of_spectra(range_fft(x, params.range_window, params.n_fft_range), radar, params, not np.any(x))
+
+
+def point_cloud_from_range(rng_CVR: np.ndarray, radar: RadarConfig, params: PointCloudParams = PointCloudParams()) -> PointCloud:
+    """The on-chip chain from its range spectra on: what :func:`point_cloud` does after its range FFT.
+
+    ``rng_CVR`` (C, V, R) complex: ``range_fft(adc_CVS, params.range_window, params.n_fft_range)``,
+    e.g. as ``radar_emulator.range_domain.synthesize_range`` makes it without the samples (the
+    caller keeps the window and FFT length the same as ``params``'). Same errors as
+    :func:`point_cloud`; an all-zero input gives an empty cloud.
+    """
+    x = np.asarray(rng_CVR)
+    C, V, S = radar.adc_shape
+    want = (C, V, int(params.n_fft_range or S))
+    if x.shape != want:
+        raise OnChipInputError(f"rng_CVR shape {x.shape} does not match {radar.name}'s (loops C, virtual V, bins R) = {want}")
+    if not np.iscomplexobj(x):
+        raise OnChipInputError(f"rng_CVR must be complex, got dtype {x.dtype}")
+    if not np.all(np.isfinite(x)):
+        raise OnChipInputError(f"rng_CVR has {int(np.sum(~np.isfinite(x)))} non-finite values (NaN/inf)")
+    return _point_cloud_of_spectra(x.astype(np.complex64, copy=False), radar, params, not np.any(x))
+
+
+def _point_cloud_of_spectra(rng: np.ndarray, radar: RadarConfig, params: PointCloudParams, all_zero: bool) -> PointCloud:
     if params.remove_static_clutter:
         rng = remove_static_clutter(rng)
     rd_DVR = doppler_fft(rng, params.doppler_window, params.n_fft_doppler)
@@ -599,7 +622,7 @@ def point_cloud(adc_CVS: np.ndarray, radar: RadarConfig, params: PointCloudParam
     power_RD = np.mean(np.abs(rd_DVR) ** 2, axis=1).T.astype(np.float64)
     r_axis = radar.range_axis_m(n_r)
     v_axis = radar.velocity_axis_m_s(n_d)
-    if not np.any(x):
+    if all_zero:
         return PointCloud(np.zeros((0, 5)), power_RD, r_axis, v_axis, np.zeros((0, 2), int), 0, "all-zero input")
     cf = cfar_2d(power_RD, params.cfar, n_looks=n_v)
     mask = cf.mask_RD & ((r_axis >= params.min_range_m) & (r_axis <= params.max_range_m))[:, None]

@@ -15,7 +15,8 @@ by ``w_n`` (unit coherent gain) and transformed with ``M`` points, gives in bin 
 with ``R(nu) = sum_n w_n cos(x_n nu)``, ``x_n = 2 pi (n - n_c) / M``, real for a symmetric window
 (the window's transform about its centre). ``R`` is tabulated once per window (1/256 of a bin,
 linear interpolation: < 1e-5 of the peak) over the ``2 L + 1`` bins around the tone, ``L =
-half_band_bins`` (Hann: everything beyond 10 bins is below -71 dB of the peak and is left out).
+half_band_bins`` (by default the narrowest band outside which the window's response stays below
+``tail_db`` = -60 dB of its peak: 6 bins for Hann; a rectangular window gets every bin).
 
 Per chirp ``(c, t)``, RX ``r`` and scatterer ``k`` the carrier phasor is the sample path's, exact
 (``radar_emulator.adc.carrier_phasors``); the window's centre phase ``2 pi n_c beta / M`` and the
@@ -82,8 +83,9 @@ class RangeSynthesis:
     """How the range-domain path makes a frame.
 
     ``window``, ``n_fft``: the range FFT the consumer would have done (``n_fft`` None: the samples).
-    ``half_band_bins``: half-width of each scatterer's response [bins of an S-point FFT; scaled
-    with ``n_fft / S``]; Hann beyond 6 bins is below -58 dB of its peak.
+    ``half_band_bins``: half-width of each scatterer's response [bins of the ``n_fft``-point FFT];
+    None: the narrowest outside which the window's response stays below ``tail_db`` of its peak
+    (Hann, 90 points: 6 bins; at most every bin).
     ``drift_tol``: largest remainder of the drift expansion, relative to the response's peak; the
     order (up to ``max_taylor_order``) and the number of chirp blocks are the cheapest that meet it
     for the frame's fastest scatterer (module doc). ``bin_block``: the finest block of output bins of
@@ -92,15 +94,18 @@ class RangeSynthesis:
 
     window: Window = Window.HANN
     n_fft: int | None = None
-    half_band_bins: float = 6.0
+    half_band_bins: int | None = None
+    tail_db: float = -60.0
     drift_tol: float = 3e-4
     max_taylor_order: int = 4
     bin_block: int = 4
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "window", Window(self.window))
-        if not self.half_band_bins >= 1 or not 0 < self.drift_tol < 1:
-            raise EmulatorError("half_band_bins must be >= 1 and drift_tol in (0, 1)")
+        if (self.half_band_bins is not None and self.half_band_bins < 1) or not 0 < self.drift_tol < 1:
+            raise EmulatorError("half_band_bins must be >= 1 (or None) and drift_tol in (0, 1)")
+        if not self.tail_db < 0:
+            raise EmulatorError(f"tail_db must be < 0, got {self.tail_db}")
         if self.max_taylor_order < 0 or self.bin_block < 1:
             raise EmulatorError("max_taylor_order must be >= 0 and bin_block >= 1")
         if self.n_fft is not None and self.n_fft < 1:
@@ -125,12 +130,11 @@ class RangeFrame:
 
 
 @lru_cache(maxsize=16)
-def _kernel_table(window: Window, n_samples: int, n_fft: int, half_band: int, order: int) -> np.ndarray:
+def _kernel_table(window: Window, n_samples: int, n_fft: int, half_band: int, n_band: int, order: int) -> np.ndarray:
     """The kernel's orders over a band, by where the band starts: ``tab[i, l, j] = R^{(j)}(nu_i + l)``
-    with ``nu_i = -half_band - 1/2 + i / steps`` (steps + 1, 2 half_band + 1, order + 1) float32."""
+    with ``nu_i = -half_band - 1/2 + i / steps`` (steps + 1, n_band, order + 1) float32."""
     w = window_coeffs(window, n_samples)
     x = 2 * np.pi * (np.arange(n_samples) - (n_samples - 1) / 2) / n_fft
-    n_band = 2 * half_band + 1
     nu = (-half_band - 0.5 + np.arange(_TABLE_STEPS_PER_BIN + 1) / _TABLE_STEPS_PER_BIN)[:, None] + np.arange(n_band)
     arg = nu[..., None] * x
     # d^j/dnu^j cos(x nu) = x^j cos(x nu + j pi / 2)
@@ -140,9 +144,19 @@ def _kernel_table(window: Window, n_samples: int, n_fft: int, half_band: int, or
     return tab
 
 
+@lru_cache(maxsize=16)
+def _auto_half_band(window: Window, n_samples: int, n_fft: int, tail_db: float) -> int:
+    """Smallest ``L`` with ``|R(nu)| <= 10^(tail_db / 20) R(0)`` for every ``|nu| > L`` (up to half the FFT)."""
+    w = window_coeffs(window, n_samples)
+    x = 2 * np.pi * (np.arange(n_samples) - (n_samples - 1) / 2) / n_fft
+    nu = np.arange(0, n_fft / 2 + 1e-9, 1.0 / 16)
+    mag = np.abs(np.cos(np.outer(nu, x)) @ w)
+    above = np.flatnonzero(mag > 10 ** (tail_db / 20) * mag[0])
+    return int(min(np.ceil(nu[above[-1]]) if above.size else 1, n_fft // 2))
+
+
 def _band_values(tab: np.ndarray, nu0: np.ndarray, half_band: int) -> np.ndarray:
-    """Every order of the kernel at ``nu0_k + l``, ``l = 0..2 half_band`` (K, 2 half_band + 1, order + 1)
-    float32, ``nu0`` in ``[-half_band - 1/2, -half_band + 1/2]``: linear interpolation between the
+    """Every order of the kernel at ``nu0_k + l`` over the table's band (K, n_band, order + 1) float32, ``nu0`` in ``[-half_band - 1/2, -half_band + 1/2]``: linear interpolation between the
     table's two neighbouring bands."""
     u = np.clip((nu0 + half_band + 0.5) * _TABLE_STEPS_PER_BIN, 0.0, _TABLE_STEPS_PER_BIN)
     i0 = np.minimum(u.astype(np.int64), _TABLE_STEPS_PER_BIN - 1)
@@ -211,34 +225,43 @@ multiply-adds: a product over ``n`` scatterers and ``w`` columns costs about ``n
 def _product_blocks(bmono: np.ndarray, bmin: np.ndarray, edges: list[int], reach: float, M: int, periods,
                     order: int) -> list[tuple[int, int, int, int]]:
     """The matrix products of one block of chirps: ``(m_lo, m_hi, a, b)``, bins ``[m_lo, m_hi)`` from
-    scatterers ``[a, b)`` (sorted by bin). Starting from the ``edges`` blocks, neighbours are merged
-    while one product over the union costs less than two (``_PACK_COST``): scenes whose scatterers
-    crowd a few metres get a few wide products, spread ones many narrow ones. Bands that cross the
-    transform's period add products from the scatterers a period away (``periods``: -1, 0, 1)."""
-    out: list[tuple[int, int, int, int]] = []
-    cur = None
+    scatterers ``[a, b)`` (sorted by bin). A bin block's scatterers are those whose band reaches it
+    directly or across the transform's period (``periods``), each once: ``Rd`` holds every
+    scatterer's whole contribution to each bin, so any superset of them, without repeats, is exact.
+    Starting from the ``edges`` blocks, neighbours are merged while one product over the union
+    costs less than two (``_PACK_COST``): scatterers crowding a few metres get a few wide products,
+    spread ones many narrow ones."""
     e = np.asarray(edges)
     qs = np.asarray(list(periods))[:, None]
     a_QE = np.searchsorted(bmono, e[None, :-1] + qs * M - reach, side="left")
     b_QE = np.maximum(a_QE, np.searchsorted(bmin, e[None, 1:] - 1 + qs * M + reach, side="right"))
+    out: list[tuple[int, int, int, int]] = []
+    cur = None
     for ie, (m_lo, m_hi) in enumerate(itertools.pairwise(edges)):
-        for iq, qq in enumerate(periods):
-            a, b = int(a_QE[iq, ie]), int(b_QE[iq, ie])
-            if b <= a:
-                continue
-            if qq != 0:
-                out.append((m_lo, m_hi, a, b))
-                continue
+        spans = sorted((int(a), int(b)) for a, b in zip(a_QE[:, ie], b_QE[:, ie]) if b > a)
+        union: list[list[int]] = []
+        for a, b in spans:
+            if union and a <= union[-1][1]:
+                union[-1][1] = max(union[-1][1], b)
+            else:
+                union.append([a, b])
+        if len(union) != 1:
             if cur is not None:
-                ca, cb = cur[2], cur[3]
-                na, nb_ = min(ca, a), max(cb, b)
-                w_cur, w_new = (order + 1) * (cur[1] - cur[0]), (order + 1) * (m_hi - m_lo)
-                cost_apart = (cb - ca) * (w_cur + _PACK_COST) + (b - a) * (w_new + _PACK_COST)
-                if cur[1] == m_lo and (nb_ - na) * (w_cur + w_new + _PACK_COST) <= cost_apart:
-                    cur = (cur[0], m_hi, na, nb_)
-                    continue
                 out.append(cur)
-            cur = (m_lo, m_hi, a, b)
+                cur = None
+            out.extend((m_lo, m_hi, a, b) for a, b in union)
+            continue
+        a, b = union[0]
+        if cur is not None:
+            ca, cb = cur[2], cur[3]
+            na, nb_ = min(ca, a), max(cb, b)
+            w_cur, w_new = (order + 1) * (cur[1] - cur[0]), (order + 1) * (m_hi - m_lo)
+            cost_apart = (cb - ca) * (w_cur + _PACK_COST) + (b - a) * (w_new + _PACK_COST)
+            if (nb_ - na) * (w_cur + w_new + _PACK_COST) <= cost_apart:
+                cur = (cur[0], m_hi, na, nb_)
+                continue
+            out.append(cur)
+        cur = (m_lo, m_hi, a, b)
     if cur is not None:
         out.append(cur)
     return out
@@ -276,8 +299,9 @@ def _signal(radar: RadarConfig, fsu, t0_s: float, params: RangeSynthesis, M: int
     TR = T * Rn
     fs_hz = radar.chirp.sample_rate_hz
     n_c = (S - 1) / 2.0
-    Lb = int(min(np.ceil(params.half_band_bins * M / S), (M - 1) // 2))
-    n_band = 2 * Lb + 1
+    Lb = params.half_band_bins or _auto_half_band(params.window, S, M, params.tail_db)
+    Lb = int(min(Lb, M // 2))
+    n_band = min(2 * Lb + 1, M)  # at most one period: every bin once
     # pre-sort by the range at the mid chirp: the slices below need the bins nearly sorted
     d_mid = np.linalg.norm(fsu.pos - fsu.p_CT3[C // 2, 0], axis=1)
     order = np.argsort(d_mid, kind="stable")
@@ -302,7 +326,7 @@ def _signal(radar: RadarConfig, fsu, t0_s: float, params: RangeSynthesis, M: int
     r_abs = float(np.abs(rate).max())
     J, nb = drift_plan(params.window, S, M, r_abs * float(np.ptp(dtm_CT)), params.drift_tol, params.max_taylor_order)
     nb = min(nb, C)
-    tab = _kernel_table(params.window, S, M, Lb, J)
+    tab = _kernel_table(params.window, S, M, Lb, n_band, J)
     bounds = np.linspace(0, C, nb + 1).round().astype(int).tolist()
 
     # every block of chirps at once: its expansion time, each scatterer's band of bins about its
@@ -314,10 +338,10 @@ def _signal(radar: RadarConfig, fsu, t0_s: float, params: RangeSynthesis, M: int
     coef_K1J = (a_K.astype(float)[:, None] * rate[:, None] ** powers / [factorial(j) for j in powers])[:, None, :]
     vals = _band_values(tab, (m0_BK - beta_BK).reshape(-1), Lb).reshape(nb, K, n_band, J + 1)
     vals *= coef_K1J.astype(np.float32)
-    bins = m0_BK[..., None] + np.arange(n_band)  # (nb, K, 2 Lb + 1), unwrapped
+    bins = m0_BK[..., None] + np.arange(n_band)  # (nb, K, n_band), unwrapped
     # D is M-periodic: a band reaching across the period lands at bin mod M, where R picks up
     # (-1)^((S - 1) q); those bins are reached from the scatterers a period away
-    q_lo, q_hi = int(m0_BK.min()) // M, int(m0_BK.max() + 2 * Lb) // M
+    q_lo, q_hi = int(m0_BK.min()) // M, int(m0_BK.max() + n_band - 1) // M
     periods = range(q_lo, q_hi + 1)
     if q_lo < 0 or q_hi > 0:
         q = np.floor_divide(bins, M)

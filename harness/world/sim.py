@@ -99,6 +99,11 @@ class SimConfig:
     faults: tuple[Fault, ...] = ()
     keep_front_adc: bool = True
     """Keep each front ADC cube in the frame results (the synthetic array needs them)."""
+    front_domain: str = "samples"
+    """How the front radar's frames are made: ``"samples"`` (the ADC cube, the oracle) or
+    ``"range"`` (its range spectra directly, ``radar_emulator.range_domain``; the on-chip chain
+    then starts after its range FFT). ``"range"`` has no ADC cube for the synthetic array, so it
+    needs ``keep_front_adc=False``. Flights use ``"samples"``: see docs/radars.md."""
     keep_down_adc_loops: int = 8
     """Keep the first loops of each down-radar cube in the frame results (for the flight log)."""
     down_loops: int | None = None
@@ -253,9 +258,20 @@ class _RadarPipeline:
         self.tracker = AltitudeTracker(self.down, AltimeterParams(), initial_range_m=None)
         self._last_v: np.ndarray | None = None  # previous valid ego-velocity: resolves ambiguous frames
         self._last_v_t = -np.inf
+        self.front_range = False
         if cfg.aiding is AidingMode.EMULATED:
             scat = SceneScatterers(sim.scene, np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(9)[8]))
-            self.emu_front = RadarEmulator(self.front, scat, rng_front, cfg.front_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_front, refresh_frames=cfg.visibility_refresh_frames))
+            from radar_emulator.emulator import Domain
+            from radar_emulator.range_domain import RangeSynthesis
+
+            domain = Domain(cfg.front_domain)
+            self.front_range = domain is Domain.RANGE
+            if self.front_range and cfg.keep_front_adc:
+                raise ValueError("front_domain='range' makes no ADC cube for the synthetic array: "
+                                 "it needs keep_front_adc=False")
+            self.emu_front = RadarEmulator(self.front, scat, rng_front, cfg.front_impairments, EmulatorParams(max_scatterers=cfg.max_scatterers_front, refresh_frames=cfg.visibility_refresh_frames),
+                                           domain=domain, range_synthesis=RangeSynthesis(window=self.pc_params.range_window,
+                                                                                         n_fft=self.pc_params.n_fft_range))
             down_rendered = _with_loops(self.down, _down_loops(cfg, self.tracker.params))
             if cfg.down_velocity and down_rendered.frame.n_loops != self.down.frame.n_loops:
                 raise ValueError(f"down_velocity needs all {self.down.frame.n_loops} loops of the down radar's frame, "
@@ -340,7 +356,8 @@ class _RadarPipeline:
             t = time.perf_counter()
             fpose = sim.history.radar_pose_fn(cfg.front_mount)
             dpose = sim.history.radar_pose_fn(cfg.down_mount)
-            ff: AdcFrame = self.emu_front.frame(fpose, t0)
+            ff = self.emu_front.frame(fpose, t0)  # AdcFrame, or RangeFrame with front_domain="range"
+            front_cube = ff.rng_CVR if self.front_range else ff.adc_CVS
             t_front = time.perf_counter()
             df: AdcFrame = self.emu_down.frame(dpose, t0)
             t_down = time.perf_counter()
@@ -358,10 +375,13 @@ class _RadarPipeline:
                 rng_m = range_measurement(alt)
             timings["altimeter_ms"] = (time.perf_counter() - t) * 1e3
             t = time.perf_counter()
-            if ff.adc_CVS is not None:
-                from radar_emulator.onchip import point_cloud
+            if front_cube is not None:
+                from radar_emulator.onchip import point_cloud, point_cloud_from_range
 
-                pc = point_cloud(ff.adc_CVS, self.front, self.pc_params)
+                if self.front_range:  # the spectra the on-chip chain's range FFT would make
+                    pc = point_cloud_from_range(ff.rng_CVR, self.front, self.pc_params)
+                else:
+                    pc = point_cloud(ff.adc_CVS, self.front, self.pc_params)
                 pts = pc.detections_N5
                 n_spur = int(sum(f.value for f in cfg.faults if f.kind == "spurious" and f.active(t0)))
                 if n_spur:
@@ -381,7 +401,7 @@ class _RadarPipeline:
                     vel = self._fuse_down(vel, df.adc_CVS, t0, timings)
                 if vel.valid:
                     self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
-                front_adc = ff.adc_CVS if cfg.keep_front_adc else None
+                front_adc = ff.adc_CVS if cfg.keep_front_adc and not self.front_range else None
             else:
                 from uavsar.ego_velocity import EgoReason, invalid_estimate
 

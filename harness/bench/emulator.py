@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.bench.timing import time_ms
+from harness.bench.timing import alternating_ms, time_ms
 from harness.world.threads import one_core
 
 
@@ -16,6 +16,13 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
     with random points in the field of view if the scene shows fewer); the down radar sees the
     lab floor from 1.5 m. ``front_frame_ms`` is ADC synthesis of the 2,000 scatterers;
     ``front_frame_with_visibility_ms`` adds the scene's visibility and occlusion query.
+
+    ``range_domain``: the front radar's two paths side by side, called in turn (``samples_ms``:
+    ADC synthesis; ``range_ms``: the range spectra made directly, ``radar_emulator.range_domain``;
+    ``speedup``: the median per-pair ratio samples / range), on the benchmark's scatterers at
+    0.5 m/s (``bench_*``), on the flight preset's 800 the lab shows (``flight_*``) at 0.5 m/s and
+    hovering, and for the flight's whole front chain, emulation plus the on-chip point cloud
+    (``flight_chain_*``: the range path skips the chain's range FFT).
     """
     from harness.world.frames import MOUNT_DOWN, MOUNT_FORWARD, R_WB_level
     from harness.world.pose_history import mounted_pose
@@ -57,6 +64,7 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
         t_front = time_ms(lambda: synthesize_adc(front, pose_f, 0.0, pts, rng), repeats)
         t_front_vis = time_ms(lambda: emu_f.frame(pose_f, 0.0), repeats)
         t_down = time_ms(lambda: emu_d.frame(pose_d, 0.0), repeats)
+    range_domain = _range_domain_side_by_side(front, scat, pose_f, p_WB, R_WB, pts, repeats, seed)
     period_ms = front.frame.frame_period_s * 1e3
     return {
         "front_frame_ms": t_front["median"],
@@ -77,4 +85,32 @@ def bench_emulator(repeats: int = 20, n_scatterers: int = 2000, seed: int = 0) -
         "meets_target": bool(t_front["median"] <= 30.0),
         "repeats": repeats,
         "threads": 1,
+        "range_domain": range_domain,
     }
+
+
+def _range_domain_side_by_side(front, scat, pose_f, p_WB, R_WB, pts, repeats: int, seed: int) -> dict:
+    from harness.world.frames import MOUNT_FORWARD
+    from harness.world.pose_history import mounted_pose
+    from radar_emulator.adc import synthesize_adc
+    from radar_emulator.emulator import EmulatorParams, RadarEmulator
+    from radar_emulator.onchip import PointCloudParams, point_cloud, point_cloud_from_range
+    from radar_emulator.range_domain import synthesize_range
+
+    rng = np.random.default_rng(seed + 1)
+    pc = PointCloudParams()
+    vis = RadarEmulator(front, scat, rng, params=EmulatorParams(max_scatterers=800)).visible(pose_f, 0.0)
+    pose_h = mounted_pose(p_WB, np.zeros(3), R_WB, MOUNT_FORWARD)
+    out: dict = {}
+    with one_core():
+        for tag, pose, sc in (("bench", pose_f, pts), ("flight", pose_f, vis), ("flight_hover", pose_h, vis)):
+            r = alternating_ms(lambda pose=pose, sc=sc: synthesize_adc(front, pose, 0.0, sc, rng),
+                               lambda pose=pose, sc=sc: synthesize_range(front, pose, 0.0, sc, rng), repeats)
+            out[f"{tag}_samples_ms"], out[f"{tag}_range_ms"], out[f"{tag}_speedup"] = r["a_median"], r["b_median"], r["ratio_median"]
+        r = alternating_ms(lambda: point_cloud(synthesize_adc(front, pose_f, 0.0, vis, rng).adc_CVS, front, pc),
+                           lambda: point_cloud_from_range(synthesize_range(front, pose_f, 0.0, vis, rng).rng_CVR, front, pc),
+                           repeats)
+    out["flight_chain_samples_ms"], out["flight_chain_range_ms"], out["flight_chain_speedup"] = (
+        r["a_median"], r["b_median"], r["ratio_median"])
+    out["flight_scatterers"] = len(vis.amp)
+    return out

@@ -8,7 +8,7 @@ by side in the same run, since the machine is shared and noisy.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -28,3 +28,22 @@ def time_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> dict:
         cs[i] = (time.process_time() - c0) * 1e3
     return {"median": float(np.median(ts)), "p10": float(np.percentile(ts, 10)), "p90": float(np.percentile(ts, 90)),
             "cpu_median": float(np.median(cs))}
+
+
+def alternating_ms(fn_a: Callable[[], object], fn_b: Callable[[], object], repeats: int, warmup: int = 2) -> dict:
+    """Wall times of ``fn_a`` and ``fn_b`` called in turn, ``repeats`` pairs [ms]: their medians and
+    the median of the per-pair ratio ``a / b`` (each pair shares the host's moment, so the ratio is
+    steadier than a ratio of medians taken at different times)."""
+    for _ in range(warmup):
+        fn_a()
+        fn_b()
+    ta = np.empty(repeats)
+    tb = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        fn_a()
+        t1 = time.perf_counter()
+        fn_b()
+        t2 = time.perf_counter()
+        ta[i], tb[i] = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+    return {"a_median": float(np.median(ta)), "b_median": float(np.median(tb)), "ratio_median": float(np.median(ta / tb))}

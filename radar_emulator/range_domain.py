@@ -272,6 +272,7 @@ _BLOCK_COST = 0.15
 against one more order of the expansion (one more column per bin of every product)."""
 
 
+@lru_cache(maxsize=64)
 def drift_plan(window: Window, n_samples: int, n_fft: int, drift_bins: float, tol: float, max_order: int) -> tuple[int, int]:
     """Expansion order ``J`` and chirp blocks ``nb`` for a frame whose fastest scatterer's bin moves
     ``drift_bins`` over the frame: the cheapest ``(J + 1) (1 + 0.15 (nb - 1))`` whose remainder bound
@@ -356,28 +357,30 @@ def _signal(radar: RadarConfig, fsu, t0_s: float, params: RangeSynthesis, M: int
     # rows of the products: (plane, chirp, TX, RX) as carrier_phasors leaves them; one block of
     # chirps takes both planes in one product, several take one plane at a time
     P2 = torch.from_numpy(P_3VK[:2]).view(2, C * TR, K)
-    Y = torch.empty((2, C * TR, M))
+    Y = torch.zeros((2, C * TR, M))
     edges = list(range(0, M, params.bin_block)) + [M]
     bmono = np.maximum.accumulate(beta)
     bmin = np.minimum.accumulate(beta[::-1])[::-1]
     for ib, (c0, c1) in enumerate(itertools.pairwise(bounds)):
         rows = (c1 - c0) * TR
-        lefts = [P2.view(2 * rows, K)] if nb == 1 else [P2[0, c0 * TR:c1 * TR], P2[1, c0 * TR:c1 * TR]]
-        Z = torch.zeros((2 * rows, J + 1, M))
-        Zp = [Z] if nb == 1 else [Z[:rows], Z[rows:]]
+        # each row's chirp factor (-(t - t_b))^j of the orders; rows (plane, chirp, TX, RX), or
+        # (chirp, TX, RX) for one plane at a time
+        w_CTj = (-(dtm_CT[c0:c1] - t_B[ib]))[..., None] ** powers  # (Cb, T, J + 1)
+        w_rows = np.broadcast_to(w_CTj[None, :, :, None], (2 if nb == 1 else 1, c1 - c0, T, Rn, J + 1))
+        wj = torch.from_numpy(w_rows.reshape(-1, J + 1).astype(np.float32))
+        if nb == 1:
+            pairs = [(P2.view(2 * rows, K), Y.view(2 * rows, M))]
+        else:
+            pairs = [(P2[p, c0 * TR:c1 * TR], Y[p, c0 * TR:c1 * TR]) for p in range(2)]
         reach = Lb + 0.5 + r_abs * abs(t_B[ib])  # band half-width about beta_b, and |beta_b - beta|
         for m_lo, m_hi, a, b in _product_blocks(bmono, bmin, edges, reach, M, periods, J):
             right = Rt[ib, a:b, :, m_lo:m_hi].reshape(b - a, -1)
-            for left, z in zip(lefts, Zp):
-                z[:, :, m_lo:m_hi].add_(torch.mm(left[:, a:b], right).view(-1, J + 1, m_hi - m_lo))
-        # each row's chirp factor (-(t - t_b))^j, summed over the orders
-        w_CTj = (-(dtm_CT[c0:c1] - t_B[ib]))[..., None] ** powers  # (Cb, T, J + 1)
-        w_rows = np.broadcast_to(w_CTj[None, :, :, None], (2, c1 - c0, T, Rn, J + 1)).reshape(2 * rows, J + 1)
-        wj = torch.from_numpy(w_rows.astype(np.float32))
-        acc = Y[:, c0 * TR:c1 * TR]
-        acc.copy_(Z[:, 0].reshape(2, rows, M))
-        for j in range(1, J + 1):
-            acc.addcmul_(Z[:, j].reshape(2, rows, M), wj[:, j].reshape(2, rows, 1))
+            for left, y in pairs:
+                prod = torch.mm(left[:, a:b], right).view(-1, J + 1, m_hi - m_lo)
+                y_blk = y[:, m_lo:m_hi]
+                y_blk.add_(prod[:, 0])
+                for j in range(1, J + 1):
+                    y_blk.addcmul_(prod[:, j], wj[:, j:j + 1])
     out = np.empty((C, V, M), dtype=np.complex64)
     out.real, out.imag = Y[0].numpy().reshape(C, V, M), Y[1].numpy().reshape(C, V, M)
     out *= np.exp(-2j * np.pi * n_c * np.arange(M) / M).astype(np.complex64)

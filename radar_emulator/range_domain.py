@@ -13,10 +13,11 @@ by ``w_n`` (unit coherent gain) and transformed with ``M`` points, gives in bin 
            = e^{-j 2\\pi n_c \\nu / M} R(\\nu),\\quad n_c = (S - 1) / 2,
 
 with ``R(nu) = sum_n w_n cos(x_n nu)``, ``x_n = 2 pi (n - n_c) / M``, real for a symmetric window
-(the window's transform about its centre). ``R`` is tabulated once per window (1/256 of a bin,
-linear interpolation: < 1e-5 of the peak) over the ``2 L + 1`` bins around the tone, ``L =
-half_band_bins`` (by default the narrowest band outside which the window's response stays below
-``tail_db`` = -60 dB of its peak: 6 bins for Hann; a rectangular window gets every bin).
+(the window's transform about its centre). ``R`` and its derivatives are tabulated once per window
+(1/256 of a bin, linear interpolation: < 1e-5 of the peak) over the band of ``2 L + 1`` bins around
+the tone, ``L = half_band_bins`` (by default the narrowest band outside which the window's response
+stays below ``tail_db`` = -60 dB of its peak: 7 bins for the 90-point Hann; a rectangular window
+gets every bin). ``D`` is ``M``-periodic: a band reaching past the last bin lands at the first ones.
 
 Per chirp ``(c, t)``, RX ``r`` and scatterer ``k`` the carrier phasor is the sample path's, exact
 (``radar_emulator.adc.carrier_phasors``); the window's centre phase ``2 pi n_c beta / M`` and the
@@ -30,12 +31,16 @@ time ``t_b`` the kernel is expanded in the shift ``delta = r_k (t - t_b)``,
     R(m - \\beta_k(t_b) - \\delta) = \\sum_{j \\le J} \\frac{(-\\delta)^j}{j!} R^{(j)}(m - \\beta_k(t_b)),
 
 and ``delta^j = r_k^j (t - t_b)^j`` separates into a scatterer factor (folded into the real
-right-hand matrix with the amplitude) and a chirp factor (applied to the product's rows). The chirps
-are split into as few blocks as keep ``|delta| <= max_shift_bins`` (second order at 0.1 bin: the
-remainder is below -69 dB of the peak); at hover one block. The cube is then, per block of chirps
-and block of range bins, one real matrix product ``[cos; sin](c t r, k) @ R(k, (m, j))`` over the
-scatterers whose band reaches those bins (sorted by bin, so they are a contiguous slice): about
-``2 (J + 1) (b + 2 L)`` multiplies per (row, scatterer) against the sample path's ``3 S``.
+right-hand matrix with the amplitude) and a chirp factor (applied to the product's rows). The
+order ``J`` and the number of chirp blocks (each with its own ``t_b``) are the cheapest that keep
+the remainder's bound ``mu_{J+1} |delta|^{J+1} / (J + 1)!`` under ``drift_tol`` = 3e-4 of the peak
+for the frame's fastest scatterer (:func:`drift_plan`): order 0 and one block at hover, order 2
+and 2-3 blocks at 0.5-1 m/s. The cube is then, per block of chirps and block of range bins, one
+real matrix product ``[cos; sin](c t r, k) @ R(k, (j, m))`` over the scatterers whose band reaches
+those bins (sorted by bin, a contiguous slice; blocks merged while one product is cheaper than
+two): about ``2 (J + 1) (w + 2 L)`` multiplies per (row, scatterer) for bins spread over ``w``,
+against the sample path's ``3 S``. Python loops remain over the few chirp blocks and products,
+none over chirps, channels, scatterers or bins.
 
 Impairments:
 

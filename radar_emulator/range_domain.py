@@ -90,7 +90,7 @@ class RangeSynthesis:
     ``window``, ``n_fft``: the range FFT the consumer would have done (``n_fft`` None: the samples).
     ``half_band_bins``: half-width of each scatterer's response [bins of the ``n_fft``-point FFT];
     None: the narrowest outside which the window's response stays below ``tail_db`` of its peak
-    (Hann, 90 points: 6 bins; at most every bin).
+    (Hann, 90 points: 7 bins; at most every bin).
     ``drift_tol``: largest remainder of the drift expansion, relative to the response's peak; the
     order (up to ``max_taylor_order``) and the number of chirp blocks are the cheapest that meet it
     for the frame's fastest scatterer (module doc). ``bin_block``: the finest block of output bins of
@@ -161,8 +161,9 @@ def _auto_half_band(window: Window, n_samples: int, n_fft: int, tail_db: float) 
 
 
 def _band_values(tab: np.ndarray, nu0: np.ndarray, half_band: int) -> np.ndarray:
-    """Every order of the kernel at ``nu0_k + l`` over the table's band (K, n_band, order + 1) float32, ``nu0`` in ``[-half_band - 1/2, -half_band + 1/2]``: linear interpolation between the
-    table's two neighbouring bands."""
+    """Every order of the kernel at ``nu0_k + l`` over the table's band (K, n_band, order + 1) float32,
+    ``nu0`` in ``[-half_band - 1/2, -half_band + 1/2]``: linear interpolation between the table's two
+    neighbouring bands."""
     u = np.clip((nu0 + half_band + 0.5) * _TABLE_STEPS_PER_BIN, 0.0, _TABLE_STEPS_PER_BIN)
     i0 = np.minimum(u.astype(np.int64), _TABLE_STEPS_PER_BIN - 1)
     f = (u - i0).astype(np.float32)[:, None, None]

@@ -118,6 +118,26 @@ def test_explicit_run_list_times_seeds_and_ekf2_names_map_onto_the_embedded_ekf(
     assert dict(kw["ekf_overrides"])["flow_time_offset_s"] == pytest.approx(-0.020)
 
 
+
+def test_radar_aiding_reaches_the_flight_and_keeps_the_flow_runs_ids():
+    from harness.sweeps.execute import payload_of
+    from harness.sweeps.spec import fly_overrides
+    from uavsar.measurements import RadarAiding
+
+    flow = parse_sweep({"mission": "hover", "seeds": [3]})
+    vel = parse_sweep({"mission": "hover", "seeds": [3], "radar_aiding": "velocity"})
+    assert flow.radar_aiding is RadarAiding.FLOW and vel.radar_aiding is RadarAiding.VELOCITY
+    assert fly_overrides(vel, vel.runs()[0])["radar_aiding"] is RadarAiding.VELOCITY
+    assert payload_of(vel, vel.runs()[0])["fly"]["radar_aiding"] == "velocity"  # JSON-able for the child
+    # another flight, another id; flow's id is what it was before the key existed
+    assert vel.runs()[0].run_id != flow.runs()[0].run_id
+    assert flow.runs()[0].run_id == parse_sweep({"mission": "hover", "seeds": [3], "radar_aiding": "flow"}).runs()[0].run_id
+    with pytest.raises(SweepFileError, match="radar_aiding"):
+        parse_sweep({"mission": "hover", "radar_aiding": "sideways"})
+    with pytest.raises(SweepFileError, match="embedded-only"):
+        parse_sweep({"mission": "hover", "backend": "px4", "radar_aiding": "velocity"})
+
+
 # ------------------------------------------------------------------ flying
 
 

@@ -46,6 +46,7 @@ from harness.outputs.jsonio import jsonable
 from harness.sweeps.spec import Outcome, RunSpec, SweepError, SweepFileError, SweepSpec, fly_overrides, load_sweep
 from harness.sweeps.table import run_is_done, write_results
 from harness.world.sim import AidingMode
+from uavsar.measurements import RadarAiding
 
 log = logging.getLogger(__name__)
 
@@ -211,6 +212,7 @@ def _child_main(run_json: str) -> int:
     kw = dict(payload["fly"])
     kw["backend"] = Backend(kw["backend"])
     kw["aiding"] = AidingMode(kw["aiding"])
+    kw["radar_aiding"] = RadarAiding(kw["radar_aiding"])
     for radar in ("front", "down"):
         if kw.get(f"{radar}_impairments") is not None:
             kw[f"{radar}_impairments"] = Impairments(**kw[f"{radar}_impairments"])
@@ -234,6 +236,7 @@ def payload_of(spec: SweepSpec, run: RunSpec) -> dict:
     kw = fly_overrides(spec, run)
     kw["backend"] = kw["backend"].value
     kw["aiding"] = kw["aiding"].value
+    kw["radar_aiding"] = kw["radar_aiding"].value
     for radar in ("front", "down"):
         if f"{radar}_impairments" in kw:
             kw[f"{radar}_impairments"] = dataclasses.asdict(kw[f"{radar}_impairments"])

@@ -26,6 +26,7 @@ from typing import Any
 
 from harness.flight.fly import Backend
 from harness.world.sim import AidingMode
+from uavsar.measurements import RadarAiding
 
 log = logging.getLogger(__name__)
 
@@ -167,6 +168,8 @@ class SweepSpec:
     mission: str
     backend: Backend = Backend.EMBEDDED
     aiding: AidingMode = AidingMode.EMULATED
+    radar_aiding: RadarAiding = RadarAiding.FLOW
+    """How the front radar's velocity reaches the EKF (``uavsar fly --radar-aiding``; embedded only)."""
     px4_path: str | None = None
     fixed: tuple[tuple[str, Any], ...] = ()
     axes: tuple[Axis, ...] = ()
@@ -219,6 +222,8 @@ class SweepSpec:
         """``<varied key tails>=<values>-<8 hex of sha1(everything that defines the flight)>``."""
         ident = {"mission": self.mission, "backend": self.backend.value, "aiding": self.aiding.value,
                  "max_rtf": self.max_rtf, "params": params}
+        if self.radar_aiding is not RadarAiding.FLOW:  # flow: the run ids of earlier sweeps stay as they were
+            ident["radar_aiding"] = self.radar_aiding.value
         digest = hashlib.sha1(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:8]
         slug = "_".join(f"{k.rsplit('.', 1)[-1]}={fmt_value(v)}" for k, v in varied.items())
         slug = RUN_ID_SAFE.sub("-", slug)[:80] or "run"
@@ -245,7 +250,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return parse_sweep(data, source=path)
 
 
-_TOP_KEYS = {"name", "mission", "backend", "aiding", "px4_path", "scene", "seeds", "fixed", "vary", "runs",
+_TOP_KEYS = {"name", "mission", "backend", "aiding", "radar_aiding", "px4_path", "scene", "seeds", "fixed", "vary", "runs",
              "deadline_s", "max_rtf", "flight_log", "images", "figures", "bands"}
 
 
@@ -278,6 +283,9 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
         raise err("mission", str(exc)) from None
     backend = _enum(Backend, data.get("backend", "embedded"), err("backend", ""))
     aiding = _enum(AidingMode, data.get("aiding", "emulated"), err("aiding", ""))
+    radar_aiding = _enum(RadarAiding, data.get("radar_aiding", "flow"), err("radar_aiding", ""))
+    if radar_aiding is not RadarAiding.FLOW and backend is not Backend.EMBEDDED:
+        raise err("radar_aiding", f"{radar_aiding.value!r} is embedded-only so far (PX4 is sent flow and range)")
     mission_keys = set(getattr(mission_mod, "DEFAULTS", {}))
 
     def check_param(entry: str, key: Any, value: Any) -> tuple[str, Any]:
@@ -388,7 +396,7 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
                           "the default output is runs/sweeps/<name>")
     try:
         spec = SweepSpec(
-            name=name, source=src, mission=str(mission), backend=backend, aiding=aiding,
+            name=name, source=src, mission=str(mission), backend=backend, aiding=aiding, radar_aiding=radar_aiding,
             px4_path=data.get("px4_path"), fixed=tuple(fixed.items()), axes=tuple(axes), run_list=run_list,
             deadline_s=number("deadline_s", 900.0), max_rtf=number("max_rtf", 4.0),
             flight_log=bool(data.get("flight_log", False)), images=images,
@@ -506,7 +514,8 @@ def fly_overrides(spec: SweepSpec, run: RunSpec) -> dict:
             _, radar, fld = k.split(".", 2)
             imp[radar][fld] = v
     kw: dict[str, Any] = dict(mission=spec.mission, backend=spec.backend, px4_path=spec.px4_path, scene=p[SCENE_KEY],
-                              seed=p[SEED_KEY], mission_params=mission_params, aiding=spec.aiding, max_rtf=spec.max_rtf,
+                              seed=p[SEED_KEY], mission_params=mission_params, aiding=spec.aiding,
+                              radar_aiding=spec.radar_aiding, max_rtf=spec.max_rtf,
                               log=spec.flight_log, images=spec.images, deadline_s=0.9 * spec.deadline_s)
     if spec.backend is Backend.PX4:
         kw["px4_params"] = tuple(sorted(auto.items()))

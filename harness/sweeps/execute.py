@@ -212,7 +212,8 @@ def _child_main(run_json: str) -> int:
     kw = dict(payload["fly"])
     kw["backend"] = Backend(kw["backend"])
     kw["aiding"] = AidingMode(kw["aiding"])
-    kw["radar_aiding"] = RadarAiding(kw["radar_aiding"])
+    # a run.json written before the key existed (a sweep resumed after an upgrade) flew flow
+    kw["radar_aiding"] = RadarAiding(kw.get("radar_aiding", RadarAiding.FLOW.value))
     for radar in ("front", "down"):
         if kw.get(f"{radar}_impairments") is not None:
             kw[f"{radar}_impairments"] = Impairments(**kw[f"{radar}_impairments"])

@@ -44,13 +44,35 @@ def assert_refused(result, *needles: str, code: int = 2) -> None:
 
 
 class Evil:
-    """A pickle that would run code: loading it with weights_only=False touches ``marker``."""
+    """A pickle that would run code if unpickled in full: it touches ``marker``."""
 
     def __init__(self, marker: Path):
         self.marker = str(marker)
 
     def __reduce__(self):
         return (os.system, (f"touch {self.marker}",))
+
+
+def pickle_globals(path: Path) -> set[tuple[str, str]]:
+    """The (module, name) pairs a torch file's pickle would import, read with pickletools (nothing
+    is unpickled, so nothing runs)."""
+    import pickletools
+    import zipfile
+
+    out: set[tuple[str, str]] = set()
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            if not name.endswith(".pkl"):
+                continue
+            strings: list[str] = []
+            for op, arg, _ in pickletools.genops(z.read(name)):
+                if op.name in ("SHORT_BINUNICODE", "BINUNICODE", "UNICODE"):
+                    strings.append(arg)
+                elif op.name == "STACK_GLOBAL" and len(strings) >= 2:
+                    out.add((strings[-2], strings[-1]))
+                elif op.name == "GLOBAL":
+                    out.add(tuple(arg.split(" ", 1)))
+    return out
 
 
 def crafted_pickle(path: Path, marker: Path, payload: dict | None = None) -> Path:
@@ -151,6 +173,8 @@ def test_fly_refuses_bad_input_before_take_off(capsys, tmp_path):
     assert_refused(cli(capsys, "fly", "--backend", "embedded", "--px4", "/opt/px4", "--out", out), "--px4")
     assert_refused(cli(capsys, "fly", "--backend", "nosuch", "--out", out), "--backend")
     assert_refused(cli(capsys, "fly", "--aiding", "nosuch", "--backend", "embedded", "--out", out), "--aiding")
+    assert_refused(cli(capsys, "fly", "--radar-aiding", "sideways", "--backend", "embedded", "--out", out), "--radar-aiding")
+    assert_refused(cli(capsys, "fly", "--radar-aiding", "velocity", "--backend", "px4", "--out", out), "embedded-only")
     assert_refused(cli(capsys, "fly", "nosuch", "--backend", "embedded", "--out", out), "unknown mission")
     assert_refused(cli(capsys, "fly", "--scene", "nosuch", "--backend", "embedded", "--out", out), "nosuch")
     assert not out.exists()  # nothing made for a refused flight
@@ -324,9 +348,8 @@ def test_crafted_checkpoint_is_refused_and_never_runs(tmp_path, capsys):
     ds = fake_dataset(tmp_path / "ds")
     assert_refused(cli(capsys, "bench", "pointcloud", "--dataset", ds, "--checkpoint", ck), "refused")
     assert not marker.exists()
-    # the same file does run its code when loaded the old way (the test's premise)
-    torch.load(ck, weights_only=False)
-    assert marker.exists()
+    # the test's premise, read without unpickling: the file's pickle calls os.system
+    assert ("posix", "system") in pickle_globals(ck) or ("os", "system") in pickle_globals(ck)
 
 
 def test_crafted_resume_state_is_refused_and_never_runs(tmp_path, capsys):

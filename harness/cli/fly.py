@@ -51,8 +51,6 @@ def fly(
         fail(f"--aiding {aiding!r}: use {' or '.join(a.value for a in AidingMode)}")
     if radar_aiding not in {a.value for a in RadarAiding}:
         fail(f"--radar-aiding {radar_aiding!r}: use {' or '.join(a.value for a in RadarAiding)}")
-    if radar_aiding != RadarAiding.FLOW.value and backend != Backend.EMBEDDED.value:
-        fail(f"--radar-aiding {radar_aiding}: embedded only so far (PX4 is sent flow and range)")
     if live and backend != Backend.EMBEDDED.value:
         fail("--live: the live view serves the embedded backend's flights (not yet PX4's)")
     if px4 is not None and backend != Backend.PX4.value:

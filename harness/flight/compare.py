@@ -39,11 +39,17 @@ def _load(path: Path, root: Path) -> dict:
 def compare_runs(roots: list[Path], exclude: tuple[str, ...] = ()) -> tuple[list[str], int]:
     """Lines describing every difference (empty: identical) and the number of reports compared;
     ``exclude``: glob patterns of relative paths left out (free-running flights, which a loaded
-    host may change by design)."""
-    base = _reports(roots[0], exclude)
+    host may change by design). Raises ValueError for a run that is not a directory holding
+    reports."""
+    found = []
+    for root in roots:
+        reports = _reports(root, exclude) if root.is_dir() else {}
+        if not reports:
+            raise ValueError(f"{root}: not a directory holding report.json files")
+        found.append(reports)
+    base = found[0]
     lines: list[str] = []
-    for other in roots[1:]:
-        theirs = _reports(other, exclude)
+    for other, theirs in zip(roots[1:], found[1:]):
         for rel in sorted(set(base) ^ set(theirs)):
             lines.append(f"{rel}: only under {roots[0] if rel in base else other}")
         for rel in sorted(set(base) & set(theirs)):
@@ -61,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     if len(a.dirs) < 2:
         print("error: give two or more run directories", file=sys.stderr)
         return 2
-    for d in a.dirs:
-        if not d.is_dir() or not _reports(d, tuple(a.exclude)):
-            print(f"error: {d}: not a directory holding report.json files", file=sys.stderr)
-            return 2
-    lines, n = compare_runs([d.resolve() for d in a.dirs], tuple(a.exclude))
+    try:
+        lines, n = compare_runs([d.resolve() for d in a.dirs], tuple(a.exclude))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     for line in lines:
         print(line)
     print(f"{n} reports under {a.dirs[0]}, compared with {len(a.dirs) - 1} other run(s): "

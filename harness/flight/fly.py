@@ -24,7 +24,6 @@ from enum import Enum
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from harness.autopilots.px4.discover import MAX_INSTANCE
 from harness.flight.checks import evaluate_checks
@@ -313,14 +312,12 @@ def embedded_stack(cfg: FlyConfig, checks=(), wall_clock=None, metadata: dict | 
                                      ("down_impairments", cfg.down_impairments)) if v is not None}
     sim = Simulation(SimConfig(scene=cfg.scene, seed=cfg.seed, aiding=cfg.aiding, faults=cfg.faults, **impairments))
     from harness.autopilots.embedded.autopilot import AutopilotParams, EmbeddedAutopilot
-    from harness.autopilots.embedded.ekf import EkfParams
+    from harness.autopilots.embedded.ekf import EkfParams, radar_extrinsics
     from harness.autopilots.embedded.mavlink_face import attach_mavlink
 
     front = sim.config.front_mount
-    q_BR = Rotation.from_matrix(np.asarray(front.R_BR, float)).as_quat()  # x, y, z, w
     ekf = EkfParams(**{"range_pos_B_m": tuple(float(x) for x in sim.config.down_mount.p_BR_B),
-                       "radar_pos_B_m": tuple(float(x) for x in front.p_BR_B),
-                       "radar_q_BR_xyzw": tuple(float(x) for x in q_BR / np.linalg.norm(q_BR)),
+                       **radar_extrinsics(front.p_BR_B, front.R_BR),
                        "landed_height_m": sim.vehicle.params.rest_height_m, **dict(cfg.ekf_overrides)})
     # in lockstep the autopilot's dual-clock timeouts (offboard loss, auto-disarm) run on the vehicle
     # clock alone: a loaded host must not change what the vehicle does

@@ -159,17 +159,14 @@ def velocity_ekf_params(inp: ReplayInputs, cfg: ReplayConfig, base=None, doppler
     away) and the relative term :data:`EXTRINSIC_ROTATION_STD_RAD`. Returns ``(params, ImuNoise)``."""
     from dataclasses import replace
 
-    from scipy.spatial.transform import Rotation
-
-    from harness.autopilots.embedded.ekf import EkfParams
+    from harness.autopilots.embedded.ekf import EkfParams, radar_extrinsics
 
     noise = imu_noise_from_still(inp.imu_t_s, inp.gyro_B_rad_s, inp.accel_B_m_s2, cfg.align_s)
-    q = Rotation.from_matrix(np.asarray(inp.R_BR, float)).as_quat()  # x, y, z, w
     if doppler_resolution_m_s is None:
         doppler_resolution_m_s = _resolve(inp, cfg).ego_params.doppler_resolution_m_s
     params = replace(
         base if base is not None else EkfParams(),
-        radar_pos_B_m=tuple(float(x) for x in inp.p_BR_B_m), radar_q_BR_xyzw=tuple(float(x) for x in q / np.linalg.norm(q)),
+        **radar_extrinsics(inp.p_BR_B_m, inp.R_BR),
         align_duration_s=cfg.align_s, align_gyro_bias=True,
         gyro_noise_rad_s_rt_hz=max(noise.gyro_rad_s_rt_hz, GYRO_NOISE_FLOOR_RAD_S_RT_HZ),
         accel_noise_m_s2_rt_hz=max(noise.accel_m_s2_rt_hz, ACCEL_NOISE_FLOOR_M_S2_RT_HZ),

@@ -191,6 +191,17 @@ def _wrap_pi(a: float) -> float:
 
 
 # ----------------------------------------------------------------------------- parameters
+def radar_extrinsics(p_BR_B, R_BR) -> dict[str, tuple[float, ...]]:
+    """``EkfParams`` fields of a radar mount: ``radar_pos_B_m`` (its origin in the body) and
+    ``radar_q_BR_xyzw`` (radar axes -> body, unit quaternion x, y, z, w) from ``p_BR_B`` (3,) and
+    ``R_BR`` (3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(R_BR, float)).as_quat()
+    return {"radar_pos_B_m": tuple(float(x) for x in np.asarray(p_BR_B, float).reshape(3)),
+            "radar_q_BR_xyzw": tuple(float(x) for x in q / np.linalg.norm(q))}
+
+
 @dataclass(frozen=True)
 class EkfParams:
     """EKF tuning; names follow ekf2's parameters where one exists.

@@ -563,16 +563,18 @@ class PointCloud:
         return 10.0 * np.log10(np.maximum(self.rd_power_RD, 1e-30))
 
 
-def _validate_cube(adc_CVS: np.ndarray, radar: RadarConfig) -> np.ndarray:
-    x = np.asarray(adc_CVS)
-    if x.shape != radar.adc_shape:
-        raise OnChipInputError(
-            f"adc_CVS shape {x.shape} does not match {radar.name}'s (loops C, virtual V, samples S) = {radar.adc_shape}"
-        )
+def _validate_cube(cube: np.ndarray, radar: RadarConfig, shape: tuple[int, ...] | None = None,
+                   name: str = "adc_CVS", axes: str = "(loops C, virtual V, samples S)",
+                   what: str = "samples", kind: str = "complex (I/Q samples)") -> np.ndarray:
+    """``cube`` as an array of ``shape`` (default ``radar.adc_shape``), complex and finite, or OnChipInputError."""
+    x = np.asarray(cube)
+    want = radar.adc_shape if shape is None else shape
+    if x.shape != want:
+        raise OnChipInputError(f"{name} shape {x.shape} does not match {radar.name}'s {axes} = {want}")
     if not np.iscomplexobj(x):
-        raise OnChipInputError(f"adc_CVS must be complex (I/Q samples), got dtype {x.dtype}")
+        raise OnChipInputError(f"{name} must be {kind}, got dtype {x.dtype}")
     if not np.all(np.isfinite(x)):
-        raise OnChipInputError(f"adc_CVS has {int(np.sum(~np.isfinite(x)))} non-finite samples (NaN/inf)")
+        raise OnChipInputError(f"{name} has {int(np.sum(~np.isfinite(x)))} non-finite {what} (NaN/inf)")
     return x
 
 
@@ -602,15 +604,9 @@ def point_cloud_from_range(rng_CVR: np.ndarray, radar: RadarConfig, params: Poin
     caller keeps the window and FFT length the same as ``params``'). Same errors as
     :func:`point_cloud`; an all-zero input gives an empty cloud.
     """
-    x = np.asarray(rng_CVR)
     C, V, S = radar.adc_shape
-    want = (C, V, int(params.n_fft_range or S))
-    if x.shape != want:
-        raise OnChipInputError(f"rng_CVR shape {x.shape} does not match {radar.name}'s (loops C, virtual V, bins R) = {want}")
-    if not np.iscomplexobj(x):
-        raise OnChipInputError(f"rng_CVR must be complex, got dtype {x.dtype}")
-    if not np.all(np.isfinite(x)):
-        raise OnChipInputError(f"rng_CVR has {int(np.sum(~np.isfinite(x)))} non-finite values (NaN/inf)")
+    x = _validate_cube(rng_CVR, radar, (C, V, int(params.n_fft_range or S)), "rng_CVR",
+                       "(loops C, virtual V, bins R)", "values", "complex")
     return _point_cloud_of_spectra(x.astype(np.complex64, copy=False), radar, params, not np.any(x))
 
 

@@ -7,6 +7,7 @@ import json
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,12 +88,22 @@ def test_renders_in_headless_chromium(tmp_path, rng):
     dom = subprocess.run(args + ["--virtual-time-budget=3000", "--dump-dom", page], capture_output=True, text=True,
                          timeout=60).stdout
     assert dom.count("<img") == len(REPORT_FIGURES) and "Table II" in dom
-    shot = tmp_path / "shot.png"
-    subprocess.run(args + ["--window-size=1000,3000", f"--screenshot={shot}", page], capture_output=True, timeout=60)
     import matplotlib.image as mpimg
 
-    img = mpimg.imread(shot)
-    # the figures put colour (matplotlib's blue/orange) on a white page: plenty of non-grey pixels
-    rgb = img[..., :3]
-    colourful = (rgb.max(axis=-1) - rgb.min(axis=-1)) > 0.2
-    assert img.shape[0] >= 2000 and colourful.mean() > 0.005
+    def ink(html: Path) -> float:
+        """Share of the page's pixels that are not white, as Chromium paints it (decoded figures only exist there)."""
+        shot = html.with_suffix(".png")
+        subprocess.run(args + ["--virtual-time-budget=3000", "--window-size=1000,3000", f"--screenshot={shot}",
+                               html.as_uri()], capture_output=True, timeout=60)
+        img = mpimg.imread(shot)
+        assert img.shape[0] >= 2000
+        return float((img[..., :3].min(axis=-1) < 0.9).mean())
+
+    # negative control: the same page with every figure's bytes broken, so Chromium paints only text and
+    # broken-image boxes. The figures (axes, lines, bands) must add clearly more ink than that; the margin is
+    # loose (the real page measures ~0.17 against ~0.03), any decoded figure alone adds more than 0.02.
+    broken = tmp_path / "broken.html"
+    broken.write_text(re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "data:image/png;base64,AAAA",
+                             (tmp_path / "report.html").read_text()))
+    real_ink, broken_ink = ink(tmp_path / "report.html"), ink(broken)
+    assert real_ink > broken_ink + 0.05, (real_ink, broken_ink)

@@ -252,3 +252,65 @@ def test_a_hanging_run_is_killed_at_its_deadline_and_recorded(tmp_path):
     assert rec["outcome"] == Outcome.TIMED_OUT.value
     assert time.monotonic() - t0 < 5 + 15  # deadline + terminate grace + kill
     assert (tmp_path / "run" / "stderr.log").is_file() and rec["report"] is None
+
+
+def test_a_flight_orphaned_before_it_starts_watching_exits_without_flying(tmp_path):
+    """The flight process is told its supervisor's pid: one orphaned while it still imported (its parent is
+    init by then, so os.getppid() would name the wrong process) must leave at once, not fly on holding the
+    run's ports and files."""
+    from harness.sweeps.execute import payload_of
+
+    spec = parse_sweep({"mission": "hover", "aiding": "truth"})
+    run_json = tmp_path / "run.json"
+    run_json.write_text(json.dumps({**payload_of(spec, spec.runs()[0]), "instance": 0}))
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a supervisor that died before its flight looked
+    child = subprocess.run([sys.executable, "-m", "harness.sweeps.execute", "_child", str(run_json), str(gone.pid)],
+                           cwd=REPO, capture_output=True, text=True, timeout=120,
+                           start_new_session=True)  # as its supervisor starts it: leaving, it kills its group
+    # it left by killing its own process group (itself included: SIGKILL); 0 would be a flight flown by an orphan
+    assert child.returncode == -signal.SIGKILL, child.stderr[-2000:]
+    assert not (tmp_path / "flight").exists()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def test_an_orphaned_flight_keeps_its_instance_slot(tmp_path, monkeypatch):
+    """The supervisor hands the slot's lock to the flight: killing the supervisor alone (SIGKILL) leaves the
+    slot taken while the flight lives, so the next run takes another slot instead of the orphan's ports."""
+    import tempfile
+
+    from harness.sweeps.execute import instance_slot
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # re-read TMPDIR here as in the child
+    supervisor = textwrap.dedent("""
+        import subprocess, sys, time
+        from harness.sweeps.execute import instance_slot
+        with instance_slot(max_instances=2) as (i, fd):
+            flight = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], pass_fds=(fd,),
+                                      start_new_session=True)
+            print(i, flight.pid, flush=True)
+            time.sleep(60)
+    """)
+    sup = subprocess.Popen([sys.executable, "-c", supervisor], cwd=REPO, stdout=subprocess.PIPE, text=True,
+                           env={**os.environ, "TMPDIR": str(tmp_path)})
+    slot, flight_pid = (int(x) for x in sup.stdout.readline().split())
+    try:
+        sup.kill()
+        sup.wait(timeout=30)
+        with instance_slot(max_instances=2) as (i, _):
+            assert (slot, i) == (0, 1)  # the orphan's slot 0 is still held
+    finally:
+        os.kill(flight_pid, signal.SIGKILL)
+        sup.stdout.close()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and _alive(flight_pid):  # the kernel drops its lock as it exits
+        time.sleep(0.05)
+    with instance_slot(max_instances=2) as (i, _):  # the orphan gone, its slot is free again
+        assert i == 0

@@ -68,8 +68,10 @@ def _port_free(port: int, kind: int) -> bool:
 def instance_slot(max_instances: int = MAX_INSTANCES):
     """Hold the lowest free instance slot on this host for the duration of the block.
 
-    A slot is an exclusive ``flock`` on ``$TMPDIR/uavsar-instances-<uid>/<i>.lock`` (the kernel
-    drops it when the holder dies, even on SIGKILL) with UDP 14540 + i and TCP 4560 + i free.
+    A slot is an exclusive ``flock`` on ``$TMPDIR/uavsar-instances-<uid>/<i>.lock`` with UDP
+    14540 + i and TCP 4560 + i free; it yields ``(i, fd)``. The kernel drops the lock when the last
+    holder of ``fd`` dies, even on SIGKILL: hand ``fd`` to the flight's process (``pass_fds``) and the
+    slot stays taken until that process is gone too, not only its supervisor.
     """
     root = Path(tempfile.gettempdir()) / f"uavsar-instances-{os.getuid()}"
     root.mkdir(exist_ok=True)
@@ -84,7 +86,7 @@ def instance_slot(max_instances: int = MAX_INSTANCES):
                 continue
             if _port_free(14540 + i, socket.SOCK_DGRAM) and _port_free(4560 + i, socket.SOCK_STREAM):
                 try:
-                    yield i
+                    yield i, f.fileno()
                 finally:
                     fcntl.flock(f, fcntl.LOCK_UN)
                     f.close()
@@ -137,7 +139,7 @@ def execute_run(payload: dict, work_dir: str, pack: bool = False) -> dict:
     wd = Path(work_dir)
     wd.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    with instance_slot() as instance:
+    with instance_slot() as (instance, slot_fd):
         run_json = wd / "run.json"
         atomic_write_text(run_json, json.dumps({**payload, "instance": instance}, indent=2))
         with open(wd / "attempts.jsonl", "a") as f:
@@ -145,8 +147,11 @@ def execute_run(payload: dict, work_dir: str, pack: bool = False) -> dict:
                                 "instance": instance}) + "\n")
         with open(wd / "stdout.log", "wb") as out, open(wd / "stderr.log", "wb") as err:
             env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-            proc = subprocess.Popen([sys.executable, "-m", "harness.sweeps.execute", "_child", str(run_json)], stdout=out,
-                                    stderr=err, stdin=subprocess.DEVNULL, cwd=str(wd), env=env, start_new_session=True)
+            # the flight holds the slot's lock too (an orphan keeps its ports, so its slot stays taken), and is
+            # told whom to watch: os.getppid() at its start would already be init if we died while it imported
+            proc = subprocess.Popen([sys.executable, "-m", "harness.sweeps.execute", "_child", str(run_json),
+                                     str(os.getpid())], stdout=out, stderr=err, stdin=subprocess.DEVNULL, cwd=str(wd),
+                                    env=env, start_new_session=True, pass_fds=(slot_fd,))
             timed_out = False
             try:
                 proc.wait(timeout=float(payload["deadline_s"]))
@@ -187,26 +192,39 @@ def execute_run(payload: dict, work_dir: str, pack: bool = False) -> dict:
 
 
 def _watch_parent(parent_pid: int, period_s: float = 0.5, group: bool = False) -> None:
-    """Exit (killing our process group if ``group``) as soon as ``parent_pid`` is gone."""
+    """Exit (killing our process group if ``group``) as soon as ``parent_pid`` is gone.
+
+    ``parent_pid`` must come from the parent itself: if it is already gone (we were orphaned before
+    this runs), we exit at once.
+    """
+
+    def orphaned() -> bool:
+        return os.getppid() != parent_pid
+
+    def leave() -> None:
+        if group:
+            with contextlib.suppress(OSError):
+                os.killpg(os.getpgrp(), signal.SIGKILL)
+        os._exit(70)
+
+    if orphaned():
+        leave()
 
     def watch() -> None:
         while True:
             time.sleep(period_s)
-            if os.getppid() != parent_pid:
-                if group:
-                    with contextlib.suppress(OSError):
-                        os.killpg(os.getpgrp(), signal.SIGKILL)
-                os._exit(70)
+            if orphaned():
+                leave()
 
     threading.Thread(target=watch, name="uavsar-parent-watch", daemon=True).start()
 
 
-def _child_main(run_json: str) -> int:
+def _child_main(run_json: str, parent_pid: int) -> int:
     """Entry point of the flight process: build the FlyConfig from ``run.json`` and fly."""
     from harness.flight.fly import FlightSetupError, FlyConfig, fly
     from radar_emulator.adc import Impairments
 
-    _watch_parent(os.getppid(), group=True)
+    _watch_parent(parent_pid, group=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     payload = json.loads(Path(run_json).read_text())
     kw = dict(payload["fly"])
@@ -443,7 +461,7 @@ def _run_ray(payloads: list[dict], address: str, workers: int, done) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "_child":
-        sys.exit(_child_main(sys.argv[2]))
+    if len(sys.argv) == 4 and sys.argv[1] == "_child":
+        sys.exit(_child_main(sys.argv[2], int(sys.argv[3])))
     print("usage: python -m harness.sweeps.execute _child RUN.json (internal); use `uavsar sweep SWEEP.yaml`", file=sys.stderr)
     sys.exit(64)

@@ -94,7 +94,7 @@ def test_renders_in_headless_chromium(tmp_path, rng):
         """Share of the page's pixels that are not white, as Chromium paints it (decoded figures only exist there)."""
         shot = html.with_suffix(".png")
         subprocess.run(args + ["--virtual-time-budget=3000", "--window-size=1000,3000", f"--screenshot={shot}",
-                               html.as_uri()], capture_output=True, timeout=60)
+                               html.as_uri()], capture_output=True, timeout=60, check=False)
         img = mpimg.imread(shot)
         assert img.shape[0] >= 2000
         return float((img[..., :3].min(axis=-1) < 0.9).mean())

@@ -266,7 +266,7 @@ def test_a_flight_orphaned_before_it_starts_watching_exits_without_flying(tmp_pa
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()  # a supervisor that died before its flight looked
     child = subprocess.run([sys.executable, "-m", "harness.sweeps.execute", "_child", str(run_json), str(gone.pid)],
-                           cwd=REPO, capture_output=True, text=True, timeout=120,
+                           cwd=REPO, check=False, capture_output=True, text=True, timeout=120,
                            start_new_session=True)  # as its supervisor starts it: leaving, it kills its group
     # it left by killing its own process group (itself included: SIGKILL); 0 would be a flight flown by an orphan
     assert child.returncode == -signal.SIGKILL, child.stderr[-2000:]

@@ -174,7 +174,6 @@ def test_fly_refuses_bad_input_before_take_off(capsys, tmp_path):
     assert_refused(cli(capsys, "fly", "--backend", "nosuch", "--out", out), "--backend")
     assert_refused(cli(capsys, "fly", "--aiding", "nosuch", "--backend", "embedded", "--out", out), "--aiding")
     assert_refused(cli(capsys, "fly", "--radar-aiding", "sideways", "--backend", "embedded", "--out", out), "--radar-aiding")
-    assert_refused(cli(capsys, "fly", "--radar-aiding", "velocity", "--backend", "px4", "--out", out), "embedded-only")
     assert_refused(cli(capsys, "fly", "nosuch", "--backend", "embedded", "--out", out), "unknown mission")
     assert_refused(cli(capsys, "fly", "--scene", "nosuch", "--backend", "embedded", "--out", out), "nosuch")
     assert not out.exists()  # nothing made for a refused flight

@@ -34,14 +34,16 @@ from harness.world.sim import AidingMode, SimConfig, Simulation
 INSTANCE = 5
 
 
-def _fly_px4(px4_path, tmp_path, mission: str, aiding: AidingMode) -> dict:
+def _fly_px4(px4_path, tmp_path, mission: str, aiding: AidingMode, radar_aiding: str = "flow") -> dict:
     from harness.flight.fly import Backend, FlyConfig, fly
+    from uavsar.measurements import RadarAiding
 
     taken = [f"{n} {p['port']}" for n, p in check_ports(INSTANCE).items() if not p["free"]]
     if taken:
         pytest.skip(f"PX4 instance {INSTANCE} ports taken ({', '.join(taken)}): another flight is running there")
     report = fly(FlyConfig(mission=mission, backend=Backend.PX4, px4_path=str(px4_path.binary), aiding=aiding,
-                           instance=INSTANCE, out=tmp_path / mission, progress=False, images=0))
+                           instance=INSTANCE, out=tmp_path / mission, progress=False, images=0,
+                           radar_aiding=RadarAiding(radar_aiding)))
     failed = [f"{c['name']}: {c['value']} {c['op']} {c['limit']}" for c in report["checks"] if not c["passed"]]
     assert report["passed"], (f"{mission} on PX4 ({aiding.value}) failed, status {report['status']!r}: "
                               f"{'; '.join(failed)} (run in {tmp_path / mission})")
@@ -60,6 +62,25 @@ def test_mission_flies_on_px4_truth_aiding(px4_path, tmp_path, mission):
 @pytest.mark.slow
 def test_lateral_pass_flies_on_px4_emulated_radar(px4_path, tmp_path):
     _fly_px4(px4_path, tmp_path, "lateral_pass", AidingMode.EMULATED)
+
+
+@pytest.mark.px4
+@pytest.mark.flight
+@pytest.mark.slow
+def test_lateral_pass_on_px4_with_radar_velocity_as_external_vision(px4_path, tmp_path):
+    """``--radar-aiding velocity`` on PX4: ekf2 is sent the front radar's velocity as EV ODOMETRY (no
+    flow). The mission's own checks (velocity MAE <= 0.05 m/s against truth, altitude, tracking)
+    must pass, and the flight leaves the same flight log as the embedded backend's, with ekf2's
+    odometry in it."""
+    from harness.logs.reader import FlightLogReader
+    from harness.logs.schema import Topic
+
+    report = _fly_px4(px4_path, tmp_path, "lateral_pass", AidingMode.EMULATED, radar_aiding="velocity")
+    sent = report["px4"]["sent"]
+    assert sent["flow"] == 0 and sent["ev_velocity"] > 0.9 * report["odometry"]["radar_frames"]
+    log = FlightLogReader(report["flight_log"]).read([Topic.IMU, Topic.AUTOPILOT_ODOMETRY, Topic.RADAR_FRONT_POINTS])
+    assert len(log[Topic.RADAR_FRONT_POINTS]) == report["odometry"]["radar_frames"]
+    assert len(log[Topic.AUTOPILOT_ODOMETRY]) > 40 * report["sim_time_s"]  # ekf2's, asked at 50 Hz
 
 
 # ----------------------------------------------------------------------------- unit tests, no PX4

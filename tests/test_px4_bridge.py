@@ -284,13 +284,16 @@ class _FakeLockstepBridge:
     """FAKE of `HilBridge` for the lockstep loop alone (unit test only): records the flow of
     every radar frame sent and answers with a scripted actuator command by vehicle time."""
 
-    def __init__(self, script):
+    def __init__(self, script, ev_R_BR=None):
         self.script, self.flows, self._t = script, [], 0.0
+        self.ev_R_BR = ev_R_BR
+        self.velocities: list = []
 
     def send_step(self, step):
         self._t = float(step.state.t_s)
         if step.radar is not None:
             self.flows.append((self._t, step.radar.flow))
+            self.velocities.append((self._t, step.radar.velocity))
 
     def receive_actuators(self):
         from harness.autopilots.px4.bridge import ActuatorCommand
@@ -320,3 +323,62 @@ def test_landed_flow_covers_the_spool_up_on_the_ground_and_stops_at_lift_off():
     assert any(t < 1.0 for t in t_landed) and any(1.2 < t < 2.0 for t in t_landed)  # disarmed and spooling up
     assert not any(t > 2.05 for t in t_landed)  # lift-off thrust latched it off
     assert all(f.distance_m == 0.06 for _, f in landed)
+
+
+def test_ev_velocity_odometry_is_the_radar_velocity_in_body_frd_with_its_covariance():
+    """ODOMETRY as PX4 v1.15.3's simulator and MAVLink receivers read it (docs/px4.md): BODY_FRD
+    velocity, VISION (not NAIVE, which drops the covariance; not 4 = GPS, which PX4 refuses), the
+    covariance's diagonal at [0], [6], [11], no pose."""
+    from harness.autopilots.px4.bridge import ev_velocity_odometry_msg
+    from harness.world.frames import MOUNT_FORWARD
+
+    R_BR = MOUNT_FORWARD.R_BR
+    v_R = np.array([0.8, -0.3, 0.1])
+    C_R = np.diag([1e-4, 4e-4, 9e-4])
+    m = ev_velocity_odometry_msg(12.5, v_R, C_R, R_BR, 0.73)
+    mav = mavlink.MAVLink(None)
+    back = mav.parse_char(m.pack(mav))  # through the wire format (float32)
+    assert back.get_type() == "ODOMETRY" and back.time_usec == 12_500_000
+    assert back.child_frame_id == mavlink.MAV_FRAME_BODY_FRD and back.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION
+    np.testing.assert_allclose([back.vx, back.vy, back.vz], R_BR @ v_R, atol=1e-6)
+    C_B = R_BR @ C_R @ R_BR.T
+    np.testing.assert_allclose([back.velocity_covariance[i] for i in (0, 6, 11)], np.diag(C_B), rtol=1e-6)
+    assert all(math.isnan(x) for x in (back.x, back.y, back.z, back.q[0], back.pose_covariance[0]))
+    assert back.quality == 73
+    # not a number: nothing is sent; a covariance that is not positive definite goes as NaN (ekf2's parameter)
+    assert ev_velocity_odometry_msg(1.0, [np.nan, 0, 0], C_R, R_BR, 1.0) is None
+    bad = ev_velocity_odometry_msg(1.0, v_R, -C_R, R_BR, 1.0)
+    assert math.isnan(bad.velocity_covariance[0])
+
+
+def test_velocity_aiding_sends_odometry_instead_of_flow(bridge):
+    sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=2, flow_min_distance_m=0.03, truth_range_min_m=0.03))
+    bridge.ev_R_BR = sim.config.front_mount.R_BR
+    fake = FakePx4(bridge.port, motors=0.3)
+    _, steps = _fly(bridge, fake, 60, sim)
+    frames = [s.radar for s in steps if s.radar is not None]
+    odo = fake.of_type("ODOMETRY")
+    assert len(frames) == 2 and not fake.of_type("HIL_OPTICAL_FLOW") and bridge.stats.flow_sent == 0
+    assert len(odo) + bridge.stats.ev_skipped == 2 == len(fake.of_type("DISTANCE_SENSOR")) + bridge.stats.range_skipped
+    for m, fr in zip(odo, (f for f in frames if f.velocity.valid)):
+        np.testing.assert_allclose([m.vx, m.vy, m.vz], sim.config.front_mount.R_BR @ fr.velocity.v_R_m_s, atol=1e-6)
+
+
+def test_landed_velocity_on_its_feet_only():
+    """Velocity aiding's twin of the landed flow: a scan with no velocity while the vehicle stands on
+    its feet becomes the mount's velocity at rest (omega x lever arm), flagged; never once the motors
+    could lift it. A radar outage over the whole run makes every scan one with no velocity."""
+    from harness.flight.px4 import _Lockstep
+    from harness.world.sim import Fault
+
+    sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=4, faults=(Fault("radar_outage", 0.0),)))
+    u_hover = sim.vehicle.params.hover_throttle
+    script = [(1.0, False, 0.0), (2.0, True, 1.15 * u_hover), (9.0, True, 0.7 * u_hover)]
+    bridge = _FakeLockstepBridge(script, ev_R_BR=sim.config.front_mount.R_BR)
+    loop = _Lockstep(sim, bridge, max_sim_s=3.0, truth_every=10, landed_range_m=0.06)
+    loop.run()
+    landed = [(t, v) for t, v in bridge.velocities if v is not None and v.valid]
+    assert landed and all(v.reason.startswith("landed") and v.zero_velocity for _, v in landed)
+    assert max(t for t, _ in landed) < 1.05 and loop.landed_velocity_frames == len(landed)  # lift-off at 1.0 s
+    assert all(np.linalg.norm(v.v_R_m_s) < 0.01 for _, v in landed)  # at rest: only omega x l, tiny
+    assert not any(f.valid for _, f in bridge.flows)  # the flow is not what carries it

@@ -134,8 +134,8 @@ def test_radar_aiding_reaches_the_flight_and_keeps_the_flow_runs_ids():
     assert flow.runs()[0].run_id == parse_sweep({"mission": "hover", "seeds": [3], "radar_aiding": "flow"}).runs()[0].run_id
     with pytest.raises(SweepFileError, match="radar_aiding"):
         parse_sweep({"mission": "hover", "radar_aiding": "sideways"})
-    with pytest.raises(SweepFileError, match="embedded-only"):
-        parse_sweep({"mission": "hover", "backend": "px4", "radar_aiding": "velocity"})
+    on_px4 = parse_sweep({"mission": "hover", "backend": "px4", "radar_aiding": "velocity"})  # ekf2's EV velocity
+    assert fly_overrides(on_px4, on_px4.runs()[0])["radar_aiding"] is RadarAiding.VELOCITY
 
 
 # ------------------------------------------------------------------ flying

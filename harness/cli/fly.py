@@ -23,7 +23,7 @@ def fly(
     param: list[str] = typer.Option([], "--param", help="Mission parameter KEY=VALUE (repeatable; a key of the mission's DEFAULTS)."),
     aiding: str = typer.Option("emulated", help="emulated (radar emulator + estimators) or truth (noisy truth)."),
     radar_aiding: str = typer.Option("flow", help="How the front radar's velocity reaches the EKF: flow (with the "
-                                                  "down range, the paper's form) or velocity (3-D, embedded only)."),
+                                                  "down range, the paper's form) or velocity (3-D; on PX4 as ekf2 external-vision velocity)."),
     out: Path = typer.Option(Path("runs/fly"), help="Output directory (an earlier flight's results there need --force)."),
     max_rtf: float = typer.Option(4.0, min=L.MAX_RTF_MIN, max=L.MAX_RTF_MAX, help="Cap on the real-time factor (free-running only)."),
     lockstep: bool = typer.Option(True, help="Embedded: the simulation moves only while the mission waits "

@@ -221,9 +221,6 @@ def check_stack_setup(cfg: FlyConfig) -> None:
     from harness.outputs.files import OutputError, prepare_out_dir
     from radar_emulator.scene import SceneError, load_scene
 
-    if cfg.backend is Backend.PX4 and RadarAiding(cfg.radar_aiding) is not RadarAiding.FLOW:
-        raise FlightSetupError("radar aiding 'velocity' is embedded-only so far: PX4 is sent flow and range "
-                               "(external-vision velocity for ekf2 is not built yet); use --radar-aiding flow")
     if not 0 <= cfg.instance <= MAX_INSTANCE:
         raise FlightSetupError(f"instance {cfg.instance} out of range 0..{MAX_INSTANCE} (MAVLink port 14540 + instance)")
     for name in ("max_rtf", "deadline_s"):
@@ -340,8 +337,7 @@ def embedded_stack(cfg: FlyConfig, checks=(), wall_clock=None, metadata: dict | 
         from harness.flight.log_hook import FlightLogRecorder
 
         recorder = FlightLogRecorder(out / "flight.mcap", sim.config.physics_rate_hz, mirror=live,
-                                     metadata=metadata or {"mission": cfg.mission, "backend": cfg.backend.value,
-                                                           "scene": cfg.scene, "seed": str(cfg.seed)})
+                                     metadata=metadata or _log_metadata(cfg))
         hooks.append(recorder)
     if live is not None:
         from harness.flight.live import LiveFlight
@@ -366,21 +362,32 @@ def embedded_report(cfg: FlyConfig, mission_mod, stack: EmbeddedStack, status: s
     if stack.physics.error is not None:
         report["status"] = f"simulation failed: {stack.physics.error!r}"
     if recorder is not None:
-        if stack.live_flight is None:  # the live view wrote its windows as they flew
-            recorder.write_sar_windows(report["sar"]["timeline"])
-        else:
+        if stack.live_flight is not None:  # the live view wrote its windows as they flew
             report["live"] = {"url": stack.live.url, "messages": stack.live.n_published,
                               "dropped_windows": stack.live_flight.dropped_windows,
                               "figures": stack.live_flight.figures()}
-        if report.get("_maps") is not None:
-            recorder.write_pass_maps(report["_maps"])
-        recorder.close()
-        if cfg.log:
-            report["flight_log"] = str(recorder.path)
+        _close_flight_log(cfg, report, recorder, sar_windows_logged=stack.live_flight is not None)
     if stack.live is not None:
         stack.live.close()
     write_outputs(cfg, report, sim, rec)
     return report
+
+
+def _log_metadata(cfg: FlyConfig) -> dict:
+    return {"mission": cfg.mission, "backend": cfg.backend.value, "scene": cfg.scene, "seed": str(cfg.seed),
+            "radar_aiding": RadarAiding(cfg.radar_aiding).value}
+
+
+def _close_flight_log(cfg: FlyConfig, report: dict, recorder, sar_windows_logged: bool = False) -> None:
+    """After the report: the gate's decision on every window and the pass's maps into the flight log,
+    then close it (both backends)."""
+    if not sar_windows_logged:
+        recorder.write_sar_windows(report["sar"]["timeline"])
+    if report.get("_maps") is not None:
+        recorder.write_pass_maps(report["_maps"])
+    recorder.close()
+    if cfg.log:
+        report["flight_log"] = str(recorder.path)
 
 
 def _fly_embedded(cfg: FlyConfig, mission_mod) -> dict:
@@ -429,20 +436,32 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
         raise FlightSetupError(str(exc)) from None
     sim_cfg = px4_sim_config(cfg.aiding, scene=cfg.scene, seed=cfg.seed, faults=cfg.faults)
     pcfg = Px4FlightConfig(sim=sim_cfg, instance=cfg.instance, run_dir=out / "px4", mission_params=dict(cfg.mission_params),
-                           wall_timeout_s=cfg.deadline_s, extra_params=tuple(cfg.px4_params))
+                           wall_timeout_s=cfg.deadline_s, extra_params=tuple(cfg.px4_params),
+                           radar_aiding=RadarAiding(cfg.radar_aiding))
     t_wall = time.monotonic()
     status = "completed"
     from harness.autopilots.px4.bridge import PortInUseError
 
+    recorder = None
+    if cfg.log:  # the same flight log as the embedded backend's (ekf2's ODOMETRY as /autopilot/odometry)
+        from harness.flight.log_hook import FlightLogRecorder
+
+        recorder = FlightLogRecorder(out / "flight.mcap", sim_cfg.physics_rate_hz, metadata=_log_metadata(cfg))
+    def refused(msg: str) -> FlightSetupError:  # nothing flew: no log left behind
+        if recorder is not None:
+            recorder.close()
+            recorder.path.unlink(missing_ok=True)
+        return FlightSetupError(msg)
+
     try:
-        result = run_px4_flight(mission_mod.run, pcfg, px4=install)
+        result = run_px4_flight(mission_mod.run, pcfg, px4=install, recorder=recorder)
     except PortInUseError as exc:
-        raise FlightSetupError(str(exc)) from None
+        raise refused(str(exc)) from None
     except FlightError as exc:
         if isinstance(exc.__cause__, PortInUseError):
-            raise FlightSetupError(str(exc.__cause__)) from None
+            raise refused(str(exc.__cause__)) from None
         if exc.result is None:
-            raise FlightSetupError(str(exc)) from None
+            raise refused(str(exc)) from None
         result, status = exc.result, f"failed: {exc}"
     rec = FlightRecord()
     tr, es = result.truth, result.estimate
@@ -460,8 +479,14 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
     sim = result.sim
     report = build_report(cfg, mission_mod, sim, rec, status, time.monotonic() - t_wall, px4_version=result.px4_version)
     report["realtime_factor"] = result.real_time_factor
+    b = result.bridge
     report["px4"] = {"run_dir": str(result.run_dir), "console_log": str(result.px4_log) if result.px4_log else None,
-                     "ulogs": [str(u) for u in result.ulogs]}
+                     "ulogs": [str(u) for u in result.ulogs],
+                     "sent": {"flow": b.flow_sent, "flow_invalid_not_sent": b.flow_skipped, "ev_velocity": b.ev_sent,
+                              "ev_velocity_invalid_not_sent": b.ev_skipped, "range_valid": b.range_sent,
+                              "range_invalid": b.range_skipped}}
+    if recorder is not None:
+        _close_flight_log(cfg, report, recorder)
     write_outputs(cfg, report, sim, rec)
     return report
 

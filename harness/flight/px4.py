@@ -52,6 +52,7 @@ from harness.autopilots.px4.session import (
     OdometryStats,
     check_instance_ports,
     default_run_dir,
+    ev_velocity_params,
     hover_params,
     our_autopilot,
     raise_if_dead,
@@ -59,7 +60,9 @@ from harness.autopilots.px4.session import (
     set_rate,
     tear_down,
 )
+from harness.logs.schema import Topic
 from harness.world.sim import AidingMode, SimConfig, Simulation
+from uavsar.measurements import RadarAiding
 
 log = logging.getLogger(__name__)
 
@@ -116,6 +119,9 @@ class Px4FlightConfig:
     Its parameters are then that PX4's own; the GPS-denied set is not applied."""
     sim_host: str = "127.0.0.1"
     """Interface the bridge listens on (``0.0.0.0`` for PX4 in another container)."""
+    radar_aiding: RadarAiding = RadarAiding.FLOW
+    """``flow``: HIL_OPTICAL_FLOW as the paper; ``velocity``: the front radar's velocity as
+    external-vision ODOMETRY (`harness.autopilots.px4.session.ev_velocity_params`)."""
 
     def __post_init__(self) -> None:
         for name in ("speed_factor", "stall_timeout_s", "max_sim_s", "wall_timeout_s", "truth_rate_hz", "odometry_rate_hz"):
@@ -212,11 +218,16 @@ class _Lockstep(threading.Thread):
     """The lockstep loop: simulation step, HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in."""
 
     def __init__(self, sim: Simulation, bridge: HilBridge, max_sim_s: float, truth_every: int,
-                 landed_range_m: float | None = None) -> None:
+                 landed_range_m: float | None = None, recorder=None, odometry_rows: list | None = None) -> None:
         super().__init__(name="px4-lockstep", daemon=True)
         self.sim, self.bridge, self.max_sim_s, self.truth_every = sim, bridge, max_sim_s, truth_every
         self.landed_range_m = landed_range_m
         self.landed_flow_frames = 0
+        self.landed_velocity_frames = 0
+        self.recorder = recorder
+        """`harness.flight.log_hook.FlightLogRecorder` or None: the flight log, written as it flies."""
+        self.odometry_rows = odometry_rows if odometry_rows is not None else []
+        self._odometry_logged = 0
         self.stop_event = threading.Event()
         self.error: BaseException | None = None
         self.t_s = 0.0
@@ -236,9 +247,14 @@ class _Lockstep(threading.Thread):
                 # on its feet: disarmed, or armed with motors that have not yet been able to lift
                 # it (latched off at the first lift-off thrust, until the next disarm)
                 self.on_feet = not self.armed or (self.on_feet and self._below_lift_off(motors))
-                if step.radar is not None and self.landed_range_m and self.on_feet:
-                    step = self._landed_flow(step)
+                if step.radar is not None and self.on_feet:
+                    if self.bridge.ev_R_BR is not None:
+                        step = self._landed_velocity(step)
+                    elif self.landed_range_m:
+                        step = self._landed_flow(step)
                 self.bridge.send_step(step)
+                if self.recorder is not None:
+                    self._log(step, k)
                 cmd = self.bridge.receive_actuators()
                 if cmd is not None:
                     self.armed = cmd.armed
@@ -255,6 +271,19 @@ class _Lockstep(threading.Thread):
             self.error = e
         finally:
             self.wall_s = time.monotonic() - t0
+
+    def _log(self, step, k: int) -> None:
+        """The step into the flight log, and ekf2's ODOMETRY received since the last call at its own
+        stamps (the MAVSDK task appends them; ``/autopilot/odometry`` is ekf2's, not resampled)."""
+        self.recorder.on_step(step, None)
+        if k % self.truth_every:
+            return
+        rows = self.odometry_rows
+        n = len(rows)
+        for r in rows[self._odometry_logged:n]:
+            self.recorder.writer.write_odometry(Topic.AUTOPILOT_ODOMETRY, r[0], np.array(r[1:4]), np.array(r[4:7]),
+                                                np.array(r[7:11]))
+        self._odometry_logged = n
 
     def _below_lift_off(self, motors: np.ndarray) -> bool:
         """PX4's motor commands cannot lift the vehicle: their steady thrust, ``sum kT (u omega_max)^2``,
@@ -302,6 +331,29 @@ class _Lockstep(threading.Thread):
                        reason=f"landed: distance = landed sensor height, {how}", v_B_m_s=tuple(float(x) for x in v_B))
         return replace(step, radar=replace(rad, flow=flow))
 
+    def _landed_velocity(self, step):
+        """The velocity-aiding twin of `_landed_flow`: on its feet a multicopter is at rest, so a scan
+        with no velocity (too few points from its landed height) becomes the mount's velocity at rest,
+        ``v_R = R_BR^T (omega_B x p_BR_B)`` (the body origin still), with a 0.05 m/s standard deviation
+        per axis, what a radar gives on its feet: ekf2 needs EV samples to start before take-off."""
+        from dataclasses import replace
+
+        from uavsar.ego_velocity import VelocityEstimate
+
+        rad = step.radar
+        vel = rad.velocity
+        if vel is not None and vel.valid:
+            return step
+        omega = np.asarray(step.imu.gyro_B_rad_s, float)
+        if not np.all(np.isfinite(omega)):
+            return step
+        mount = self.sim.config.front_mount
+        v_R = mount.R_BR.T @ np.cross(omega, mount.p_BR_B)
+        self.landed_velocity_frames += 1
+        landed = VelocityEstimate(v_R, np.eye(3) * 0.05**2, np.zeros(0, bool), 1.0, True, "landed: at rest on its feet",
+                                  0, float("nan"), "landed", zero_velocity=True)
+        return replace(step, radar=replace(rad, velocity=landed))
+
     def truth(self) -> FlightSeries:
         with self.lock:
             a = np.array(self._rows, float).reshape(-1, 13)
@@ -309,8 +361,19 @@ class _Lockstep(threading.Thread):
                                                              "armed": a[:, 12] > 0.5})
 
 
+def _elevation_var(sim: Simulation) -> float | None:
+    """The front radar's radar-z velocity variance floor for ekf2 (`HilBridge`'s
+    ``ev_elevation_var_m2_s2``): the solver's v_z prior where the solver has no elevation, else None."""
+    from uavsar.ego_velocity import EgoSolver, EgoVelocityParams
+
+    no_elevation = {EgoSolver.MLESAC_WLS_GROUND, EgoSolver.MLESAC_WLS_2D, EgoSolver.RANSAC_LSQ_2D}
+    if EgoSolver(sim.config.ego_solver) in no_elevation:
+        return float(EgoVelocityParams().planar_vz_var_m2_s2)
+    return None
+
+
 async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConfig = Px4FlightConfig(), *,
-                  px4: Px4Install | str | None = None) -> FlightResult:
+                  px4: Px4Install | str | None = None, recorder=None) -> FlightResult:
     """Fly ``mission`` (``async def run(drone, ctx)``) against PX4 SITL with the harness simulation.
 
     Parameters
@@ -322,6 +385,8 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     config : Px4FlightConfig
     px4 : Px4Install | str | None
         A found PX4, or a path for :func:`find_px4` (None: ``PX4_SITL``, then ``px4`` on PATH).
+    recorder : harness.flight.log_hook.FlightLogRecorder, optional
+        The flight log, written by the lockstep loop as it flies (the caller closes it).
 
     Returns
     -------
@@ -344,20 +409,24 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     sim = Simulation(config.sim)
     if install is not None:
         check_instance_ports(config.instance)
+    velocity = RadarAiding(config.radar_aiding) is RadarAiding.VELOCITY
+    ev_params = ev_velocity_params(sim) if velocity else ()
     runner = None if install is None else Px4Runner(
         install, run_dir, Px4RunConfig(instance=config.instance, speed_factor=config.speed_factor,
-                                       extra_params=(*hover_params(sim), *tuple(config.extra_params))))
+                                       extra_params=(*hover_params(sim), *ev_params, *tuple(config.extra_params))))
     bridge = HilBridge(config.instance, host=config.sim_host, stall_timeout_s=config.stall_timeout_s,
                        speed_factor=config.speed_factor, physics_dt_s=sim.dt_s,
-                       alive_check=runner.poll if runner else None, flow_noise=FlowNoiseModel(0.05, 0.5, 1))
+                       alive_check=runner.poll if runner else None, flow_noise=FlowNoiseModel(0.05, 0.5, 1),
+                       ev_R_BR=sim.config.front_mount.R_BR if velocity else None,
+                       ev_elevation_var_m2_s2=_elevation_var(sim) if velocity else None)
     landed = None
     if runner is not None:
         from harness.autopilots.px4.runner import read_params
 
         landed = float(read_params(runner.config.params_file or install.params_file()).get("EKF2_MIN_RNG", 0.0)) or None
-    loop_thread = _Lockstep(sim, bridge, config.max_sim_s, max(1, round(config.sim.physics_rate_hz / config.truth_rate_hz)),
-                            landed_range_m=landed)
     odo_rows: list = []
+    loop_thread = _Lockstep(sim, bridge, config.max_sim_s, max(1, round(config.sim.physics_rate_hz / config.truth_rate_hz)),
+                            landed_range_m=landed, recorder=recorder, odometry_rows=odo_rows)
     odo_stats = OdometryStats()
     ctx = MissionContext(params=dict(config.mission_params), clock=lambda: loop_thread.t_s, speed_factor=1.0)
     error = ""
@@ -422,9 +491,9 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
 
 
 def run_px4_flight(mission: Callable[..., Awaitable[None]], config: Px4FlightConfig = Px4FlightConfig(), *,
-                   px4: Px4Install | str | None = None) -> FlightResult:
+                   px4: Px4Install | str | None = None, recorder=None) -> FlightResult:
     """Synchronous :func:`fly_px4` (runs its own event loop)."""
-    return asyncio.run(fly_px4(mission, config, px4=px4))
+    return asyncio.run(fly_px4(mission, config, px4=px4, recorder=recorder))
 
 
 async def _watch(loop_thread: _Lockstep) -> None:

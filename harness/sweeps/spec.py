@@ -284,8 +284,6 @@ def parse_sweep(data: Any, *, source: str | Path = "<sweep>") -> SweepSpec:
     backend = _enum(Backend, data.get("backend", "embedded"), err("backend", ""))
     aiding = _enum(AidingMode, data.get("aiding", "emulated"), err("aiding", ""))
     radar_aiding = _enum(RadarAiding, data.get("radar_aiding", "flow"), err("radar_aiding", ""))
-    if radar_aiding is not RadarAiding.FLOW and backend is not Backend.EMBEDDED:
-        raise err("radar_aiding", f"{radar_aiding.value!r} is embedded-only so far (PX4 is sent flow and range)")
     mission_keys = set(getattr(mission_mod, "DEFAULTS", {}))
 
     def check_param(entry: str, key: Any, value: Any) -> tuple[str, Any]:

@@ -188,6 +188,12 @@ class Simulation:
     def t_s(self) -> float:
         return self._state.t_s
 
+    @property
+    def radar_age_at_send_s(self) -> float:
+        """Age of a radar frame's measurements when the autopilot gets them: they are stamped at the
+        chirps' middle and handed over at the end of the frame period (60 ms for the 100 ms frame)."""
+        return float(self._frame_period_s - 0.5 * self._radar.front.chirp_loop_time_s)
+
     def p_W(self, state: VehicleState | None = None) -> np.ndarray:
         """Body origin in the scene's world frame (ENU, z up, floor at the scene's floor height)."""
         s = state or self._state

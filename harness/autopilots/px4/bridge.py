@@ -9,7 +9,9 @@ PX4 (v1.15, external-simulator model ``none_iris``) is the TCP *client*: it conn
   ``controls[0:4]``, ``mode`` bit 128 when armed, ``flags`` bit 0 = lockstep) once its modules
   run; before the first answer the simulator free-runs at the speed factor's pace;
 * radar aiding goes as ``HIL_OPTICAL_FLOW`` (10 Hz) and ``DISTANCE_SENSOR`` (orientation 25,
-  downward); ground truth as ``HIL_STATE_QUATERNION`` at the interval PX4 asks for with
+  downward), or, with ``ev_R_BR`` (``--radar-aiding velocity``), the front radar's velocity as
+  external-vision ``ODOMETRY`` in BODY_FRD (`ev_velocity_odometry_msg`) instead of the flow;
+  ground truth as ``HIL_STATE_QUATERNION`` at the interval PX4 asks for with
   ``MAV_CMD_SET_MESSAGE_INTERVAL`` (5 ms). No ``HIL_GPS``: the flight is GPS-denied.
 
 ``HIL_SENSOR.fields_updated`` groups count only when all their bits are set: accel 0x7,
@@ -98,6 +100,8 @@ class BridgeStats:
     range_sent: int = 0
     range_skipped: int = 0
     state_sent: int = 0
+    ev_sent: int = 0
+    ev_skipped: int = 0
     wall_waiting_s: float = 0.0
     max_wait_s: float = 0.0
     lockstep_since_usec: int | None = None
@@ -218,6 +222,40 @@ def distance_sensor_msg(t_s: float, rng: RangeMeasurement) -> mavlink.MAVLink_di
         MAV_SENSOR_ROTATION_PITCH_270, cov, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0], q)
 
 
+def ev_velocity_odometry_msg(t_s: float, v_R_m_s, cov_R_m2_s2, R_BR: np.ndarray, quality: float,
+                             reset_counter: int = 0) -> mavlink.MAVLink_odometry_message | None:
+    """External-vision ODOMETRY carrying the front radar's velocity alone (docs/px4.md, "External-vision
+    velocity"), or None for a velocity that is not a number (nothing is sent).
+
+    The radar measures its mount's velocity in its own frame; ekf2 is given it in body FRD,
+    ``v_B = R_BR v_R`` with ``C_B = R_BR C_R R_BR^T`` (``child_frame_id`` BODY_FRD: ekf2 rotates
+    it by its own attitude and removes ``omega x EKF2_EV_POS``). Position, attitude and rates are
+    NaN (not fused; a radar has none); ``estimator_type`` VISION so PX4 keeps the covariance
+    (NAIVE drops it). ``velocity_covariance`` is the 21-element upper triangle; PX4 reads its
+    diagonal ``[0]``, ``[6]``, ``[11]``. ``quality`` 0..1 (the solver's fit) goes as 1..100.
+    A covariance that is not finite and positive definite is sent as NaN, and ekf2 then uses
+    ``EKF2_EVV_NOISE`` for all three axes, as PX4 documents.
+    """
+    v_B = np.asarray(R_BR, float) @ np.asarray(v_R_m_s, float)
+    if v_B.shape != (3,) or not np.all(np.isfinite(v_B)):
+        return None
+    cov = np.asarray(cov_R_m2_s2, float)
+    tri = [float("nan")] * 21
+    if cov.shape == (3, 3) and np.all(np.isfinite(cov)):
+        c_B = R_BR @ cov @ R_BR.T
+        c_B = 0.5 * (c_B + c_B.T)
+        if np.all(np.linalg.eigvalsh(c_B) > 0):
+            tri = [0.0] * 21
+            for (i, j), k in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), (0, 1, 2, 6, 7, 11)):
+                tri[k] = float(c_B[i, j])
+    q = round(100 * quality) if math.isfinite(quality) else 0
+    nan = float("nan")
+    return mavlink.MAVLink_odometry_message(
+        units.s_to_us(t_s), mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_BODY_FRD, nan, nan, nan, [nan, 0.0, 0.0, 0.0],
+        *map(float, v_B), nan, nan, nan, [nan] * 21, tri, int(reset_counter) % 256, mavlink.MAV_ESTIMATOR_TYPE_VISION,
+        min(max(q, 1), 100))
+
+
 def hil_state_quaternion_msg(state) -> mavlink.MAVLink_hil_state_quaternion_message:
     """HIL_STATE_QUATERNION (ground truth) from a ``VehicleState``; int16 fields saturate."""
     q_wxyz = quat_xyzw_to_wxyz(np.asarray(state.q_NB, float))
@@ -253,11 +291,24 @@ class HilBridge:
     flow_noise : FlowNoiseModel, optional
         When given, a valid flow's ``quality`` is set from the radar velocity covariance and the
         distance (see :class:`FlowNoiseModel`); otherwise the estimator's quality is sent.
+    ev_R_BR : (3, 3) array, optional
+        The front radar's mount rotation: send its velocity as external-vision ODOMETRY
+        (`ev_velocity_odometry_msg`) instead of HIL_OPTICAL_FLOW.
+    ev_elevation_var_m2_s2 : float, optional
+        For a radar without elevation (an azimuth-only front radar, the ``ground`` and planar
+        solvers): the least variance its radar-frame z velocity is sent with. Such a v_z is an
+        inference from the floor-or-level hypothesis, not a measurement, and its fit covariance
+        does not count a wrong assignment: in a PX4 climb at 0.45 m/s the ground solver said
+        +0.13 m/s with sigma 0.05, ekf2 believed it, rejected the range finder and flew 0.7 m
+        too high. With the solver's own prior variance (``planar_vz_var_m2_s2``) the height is the
+        range finder's again, as with flow. ekf2 reads only the diagonal, so the floor goes on the
+        body axes the radar's z maps to.
     """
 
     def __init__(self, instance: int = 0, *, port: int | None = None, host: str = "127.0.0.1",
                  stall_timeout_s: float = 5.0, speed_factor: float = 1.0, physics_dt_s: float = 0.004,
-                 alive_check: Callable[[], None] | None = None, flow_noise: FlowNoiseModel | None = None) -> None:
+                 alive_check: Callable[[], None] | None = None, flow_noise: FlowNoiseModel | None = None,
+                 ev_R_BR: np.ndarray | None = None, ev_elevation_var_m2_s2: float | None = None) -> None:
         if stall_timeout_s <= 0 or speed_factor <= 0 or physics_dt_s <= 0:
             raise ValueError("stall_timeout_s, speed_factor and physics_dt_s must be > 0")
         self.port = SIM_PORT_BASE + instance if port is None else port
@@ -267,6 +318,8 @@ class HilBridge:
         self.physics_dt_s = physics_dt_s
         self.alive_check = alive_check
         self.flow_noise = flow_noise
+        self.ev_R_BR = None if ev_R_BR is None else np.asarray(ev_R_BR, float)
+        self.ev_elevation_var_m2_s2 = ev_elevation_var_m2_s2
         self.stats = BridgeStats()
         self._mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
         self._mav.robust_parsing = True
@@ -399,17 +452,10 @@ class HilBridge:
         self._send(hil_sensor_msg(t, step.imu, step.baro, step.mag))
         self.stats.sensors_sent += 1
         if step.radar is not None:
-            flow = step.radar.flow
-            if self.flow_noise is not None and flow.valid:
-                cov = getattr(step.radar.velocity, "covariance", None)
-                flow = replace(flow, quality=self.flow_noise.quality_for(
-                    None if cov is None else np.asarray(cov, float), flow.distance_m))
-            fl = hil_optical_flow_msg(t, flow, step.radar.range.t_s if step.radar.range.valid else None)
-            if fl is None:
-                self.stats.flow_skipped += 1
+            if self.ev_R_BR is not None:
+                self._send_ev_velocity(t, step.radar.velocity)
             else:
-                self._send(fl)
-                self.stats.flow_sent += 1
+                self._send_flow(t, step.radar)
             ds = distance_sensor_msg(t, step.radar.range)
             if ds is not None:
                 self._send(ds)
@@ -423,6 +469,32 @@ class HilBridge:
             self.stats.state_sent += 1
             # keep the phase of the schedule (a 5 ms interval at 4 ms steps: 4 of every 5 steps)
             self._next_state_t_s = max(self._next_state_t_s + iv * 1e-6, t - iv * 1e-6)
+
+    def _send_ev_velocity(self, t: float, vel) -> None:
+        ev = None
+        if vel is not None and vel.valid:
+            cov = np.array(vel.covariance, float)
+            if self.ev_elevation_var_m2_s2 is not None and cov.shape == (3, 3):
+                cov[2, 2] = max(cov[2, 2], float(self.ev_elevation_var_m2_s2))
+            ev = ev_velocity_odometry_msg(t, vel.v_R_m_s, cov, self.ev_R_BR, float(vel.quality))
+        if ev is None:
+            self.stats.ev_skipped += 1
+        else:
+            self._send(ev)
+            self.stats.ev_sent += 1
+
+    def _send_flow(self, t: float, radar) -> None:
+        flow = radar.flow
+        if self.flow_noise is not None and flow.valid:
+            cov = getattr(radar.velocity, "covariance", None)
+            flow = replace(flow, quality=self.flow_noise.quality_for(
+                None if cov is None else np.asarray(cov, float), flow.distance_m))
+        fl = hil_optical_flow_msg(t, flow, radar.range.t_s if radar.range.valid else None)
+        if fl is None:
+            self.stats.flow_skipped += 1
+        else:
+            self._send(fl)
+            self.stats.flow_sent += 1
 
     def receive_actuators(self) -> ActuatorCommand | None:
         """The answer to the last HIL_SENSOR.

@@ -144,6 +144,24 @@ def hover_params(sim: Simulation) -> tuple[tuple[str, float], ...]:
             ("EKF2_MIN_RNG", round(float(p.rest_height_m), 3)))
 
 
+EKF2_PREDICT_S = 0.010
+"""ekf2's filter update period (``EKF2_PREDICT_US`` default): it places an EV sample a further half
+of it back (``setExtVisionData``), which ``EKF2_EV_DELAY`` must not count twice."""
+
+
+def ev_velocity_params(sim: Simulation) -> tuple[tuple[str, float], ...]:
+    """PX4 parameters for the front radar's velocity as external vision (``--radar-aiding velocity``;
+    docs/px4.md "External-vision velocity"): EV velocity only, the solver's covariance governing
+    (``EKF2_EVV_NOISE`` at its 0.01 m/s minimum), a 5-sigma gate as the flow's, the mount's lever
+    arm, the scan's age at receipt as the delay, and no optical flow (the same radar must not be
+    fused twice). The down range stays the height reference."""
+    p = sim.config.front_mount.p_BR_B
+    delay_ms = 1e3 * (sim.radar_age_at_send_s - 0.5 * EKF2_PREDICT_S)
+    return (("EKF2_EV_CTRL", 4), ("EKF2_EV_NOISE_MD", 0), ("EKF2_EVV_NOISE", 0.01), ("EKF2_EVV_GATE", 5.0),
+            ("EKF2_EV_QMIN", 1), ("EKF2_EV_POS_X", round(float(p[0]), 4)), ("EKF2_EV_POS_Y", round(float(p[1]), 4)),
+            ("EKF2_EV_POS_Z", round(float(p[2]), 4)), ("EKF2_EV_DELAY", round(delay_ms, 1)), ("EKF2_OF_CTRL", 0))
+
+
 def default_run_dir(root: Path | str = "runs") -> Path:
     """``runs/px4-<YYYYmmdd-HHMMSS>``: a fresh directory name for one PX4 run."""
     return Path(root) / f"px4-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"

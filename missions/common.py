@@ -124,6 +124,12 @@ class MissionContext:
     state has reached MAVSDK. None: the clock runs by itself (PX4, a real vehicle)."""
     tick_s: float = 0.05
     """Vehicle time between the setpoint updates of a moving target, in lockstep."""
+    watched_clock: bool = False
+    """The vehicle clock is a simulation's that the harness drives and watches (PX4 SITL through
+    the lockstep HIL bridge: a clock that stands still is the harness's stall error, a flight too
+    long its vehicle-time limit). Waits are then bounded by vehicle time alone, as in lockstep:
+    a wall-clock bound would make a loaded host end a flight that a quiet one completes (a landing
+    given 40 s of vehicle time was cut after 6 s, at a real-time factor of 0.15)."""
     expected_setpoint: tuple | None = None
     """``(p_N, v_N, yaw_deg)`` last sent by the offboard flight: in lockstep the vehicle clock
     waits for the autopilot to hold it (None: nothing to wait for)."""
@@ -156,7 +162,8 @@ class MissionContext:
             await self.advance(seconds)
             return
         t_end = self.now() + seconds
-        wall_limit = time.monotonic() + max(10.0, 5.0 * seconds / max(self.speed_factor, 0.05) + 10.0)
+        wall_limit = math.inf if self.watched_clock else \
+            time.monotonic() + max(10.0, 5.0 * seconds / max(self.speed_factor, 0.05) + 10.0)
         while self.now() < t_end:
             if time.monotonic() > wall_limit:
                 raise MissionError(f"vehicle clock stalled: {seconds:.1f} s of vehicle time did not pass")
@@ -222,10 +229,10 @@ async def first(agen, timeout_s: float, what: str):
 
 async def wait_until(pred: Callable[[], Awaitable[bool]], ctx: MissionContext, vehicle_s: float, what: str, poll_s: float = 0.1) -> None:
     """Poll ``pred`` until true, for at most ``vehicle_s`` of vehicle time (and a wall-clock bound,
-    except in lockstep: there the vehicle clock alone decides, and the harness ends a run whose
-    clock stands still)."""
+    except in lockstep or on a ``watched_clock``: there the vehicle clock alone decides, and the
+    harness ends a run whose clock stands still)."""
     t_end = ctx.now() + vehicle_s
-    wall_end = math.inf if ctx.lockstep else time.monotonic() + ctx.wall_timeout(vehicle_s)
+    wall_end = math.inf if ctx.lockstep or ctx.watched_clock else time.monotonic() + ctx.wall_timeout(vehicle_s)
     while True:
         if await pred():
             return

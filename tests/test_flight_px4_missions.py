@@ -139,3 +139,36 @@ def test_px4_hover_thrust_is_the_vehicles():
     # landed height of the body origin (~0.12 m: sensor 0.058 m + lever arm 0.06 m), not the sensor's
     assert math.isclose(params["EKF2_MIN_RNG"], sim.vehicle.params.rest_height_m, abs_tol=1e-3)
     assert 0.08 < params["EKF2_MIN_RNG"] < 0.2
+
+
+def test_a_watched_vehicle_clock_bounds_waits_by_vehicle_time_alone(monkeypatch):
+    """A PX4 flight's clock is the lockstep loop's, which the harness watches: a slow host (here the
+    wall clock jumping 10^6 s between polls) must not end a wait that vehicle time has not ended.
+    Without ``watched_clock`` (a real vehicle, a free-running sim) the wall bound still holds."""
+    import missions.common as mc
+
+    wall = [0.0]
+
+    def jumping_wall() -> float:
+        wall[0] += 1e6
+        return wall[0]
+
+    monkeypatch.setattr(mc.time, "monotonic", jumping_wall)
+    t = [0.0]
+
+    def clock() -> float:
+        return t[0]
+
+    async def pred() -> bool:
+        t[0] += 0.5  # half a vehicle second per poll
+        return t[0] >= 5.0
+
+    async def nap(*_a, **_k):
+        return None
+
+    monkeypatch.setattr(mc.asyncio, "sleep", nap)
+    asyncio.run(mc.wait_until(pred, mc.MissionContext(clock=clock, watched_clock=True), 40.0, "touchdown"))
+    assert t[0] == 5.0
+    t[0] = 0.0
+    with pytest.raises(mc.MissionError, match="touchdown"):
+        asyncio.run(mc.wait_until(pred, mc.MissionContext(clock=clock), 40.0, "touchdown"))

@@ -428,7 +428,9 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
     loop_thread = _Lockstep(sim, bridge, config.max_sim_s, max(1, round(config.sim.physics_rate_hz / config.truth_rate_hz)),
                             landed_range_m=landed, recorder=recorder, odometry_rows=odo_rows)
     odo_stats = OdometryStats()
-    ctx = MissionContext(params=dict(config.mission_params), clock=lambda: loop_thread.t_s, speed_factor=1.0)
+    # the lockstep loop's clock, watched by `_watch` and the bridge's stall timeout: waits in vehicle time alone
+    ctx = MissionContext(params=dict(config.mission_params), clock=lambda: loop_thread.t_s, speed_factor=1.0,
+                         watched_clock=not config.external_px4)
     error = ""
     cause: BaseException | None = None
     sdk = None

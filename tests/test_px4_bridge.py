@@ -309,13 +309,13 @@ def test_landed_flow_covers_the_spool_up_on_the_ground_and_stops_at_lift_off():
     inside its minimum range): flow from the landed height, so ekf2 need not dead-reckon from
     arming to the first valid range of the climb. From the first lift-off command on, never
     again, even if the thrust drops below hover (a descent in the air)."""
-    from harness.flight.px4 import _Lockstep
+    from harness.flight.px4 import Px4Lockstep
 
     sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=4, truth_range_min_m=0.2))
     u_hover = sim.vehicle.params.hover_throttle
     script = [(1.0, False, 0.0), (2.0, True, 0.5 * u_hover), (2.6, True, 1.15 * u_hover), (9.0, True, 0.7 * u_hover)]
     bridge = _FakeLockstepBridge(script)
-    loop = _Lockstep(sim, bridge, max_sim_s=3.2, truth_every=10, landed_range_m=0.06)
+    loop = Px4Lockstep(sim, bridge, max_sim_s=3.2, truth_every=10, landed_range_m=0.06)
     loop.run()  # until the vehicle-time limit
     assert "vehicle-time limit" in str(loop.error)
     landed = [(t, f) for t, f in bridge.flows if f.valid and f.reason.startswith("landed")]
@@ -368,14 +368,14 @@ def test_landed_velocity_on_its_feet_only():
     """Velocity aiding's twin of the landed flow: a scan with no velocity while the vehicle stands on
     its feet becomes the mount's velocity at rest (omega x lever arm), flagged; never once the motors
     could lift it. A radar outage over the whole run makes every scan one with no velocity."""
-    from harness.flight.px4 import _Lockstep
+    from harness.flight.px4 import Px4Lockstep
     from harness.world.sim import Fault
 
     sim = Simulation(SimConfig(aiding=AidingMode.TRUTH, seed=4, faults=(Fault("radar_outage", 0.0),)))
     u_hover = sim.vehicle.params.hover_throttle
     script = [(1.0, False, 0.0), (2.0, True, 1.15 * u_hover), (9.0, True, 0.7 * u_hover)]
     bridge = _FakeLockstepBridge(script, ev_R_BR=sim.config.front_mount.R_BR)
-    loop = _Lockstep(sim, bridge, max_sim_s=3.0, truth_every=10, landed_range_m=0.06)
+    loop = Px4Lockstep(sim, bridge, max_sim_s=3.0, truth_every=10, landed_range_m=0.06)
     loop.run()
     landed = [(t, v) for t, v in bridge.velocities if v is not None and v.valid]
     assert landed and all(v.reason.startswith("landed") and v.zero_velocity for _, v in landed)

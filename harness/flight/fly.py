@@ -463,6 +463,14 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
         if exc.result is None:
             raise refused(str(exc)) from None
         result, status = exc.result, f"failed: {exc}"
+    return px4_report(cfg, mission_mod, result, status, time.monotonic() - t_wall, recorder)
+
+
+def px4_report(cfg: FlyConfig, mission_mod, result, status: str, wall_s: float, recorder=None,
+               extra: dict | None = None) -> dict:
+    """The report of a flight on PX4 (``result``: `harness.flight.px4.FlightResult`), as
+    `embedded_report` for the embedded backend: closes the flight log and writes the outputs.
+    ``extra``: more top-level report keys."""
     rec = FlightRecord()
     tr, es = result.truth, result.estimate
     armed = tr.extra.get("armed", np.zeros(tr.t_s.shape, bool))
@@ -477,7 +485,7 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
         rec.add_estimate(es.t_s[i], es.p_N_T3[i], es.v_N_T3[i], q_est[i], bool(armed[idx[i]]) if armed.size else False)
     rec.phases, rec.setpoints, rec.frames = result.phases, result.setpoints, result.frames
     sim = result.sim
-    report = build_report(cfg, mission_mod, sim, rec, status, time.monotonic() - t_wall, px4_version=result.px4_version)
+    report = build_report(cfg, mission_mod, sim, rec, status, wall_s, px4_version=result.px4_version)
     report["realtime_factor"] = result.real_time_factor
     b = result.bridge
     report["px4"] = {"run_dir": str(result.run_dir), "console_log": str(result.px4_log) if result.px4_log else None,
@@ -485,6 +493,7 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
                      "sent": {"flow": b.flow_sent, "flow_invalid_not_sent": b.flow_skipped, "ev_velocity": b.ev_sent,
                               "ev_velocity_invalid_not_sent": b.ev_skipped, "range_valid": b.range_sent,
                               "range_invalid": b.range_skipped}}
+    report.update(extra or {})
     if recorder is not None:
         _close_flight_log(cfg, report, recorder)
     write_outputs(cfg, report, sim, rec)

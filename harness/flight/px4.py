@@ -214,11 +214,12 @@ class FlightResult:
         return int(np.sum(np.diff(g) == 1) + (g[0] if g.size else 0))
 
 
-class _Lockstep(threading.Thread):
+class Px4Lockstep(threading.Thread):
     """The lockstep loop: simulation step, HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in."""
 
     def __init__(self, sim: Simulation, bridge: HilBridge, max_sim_s: float, truth_every: int,
-                 landed_range_m: float | None = None, recorder=None, odometry_rows: list | None = None) -> None:
+                 landed_range_m: float | None = None, recorder=None, odometry_rows: list | None = None,
+                 pace_rtf: float | None = None) -> None:
         super().__init__(name="px4-lockstep", daemon=True)
         self.sim, self.bridge, self.max_sim_s, self.truth_every = sim, bridge, max_sim_s, truth_every
         self.landed_range_m = landed_range_m
@@ -228,6 +229,9 @@ class _Lockstep(threading.Thread):
         """`harness.flight.log_hook.FlightLogRecorder` or None: the flight log, written as it flies."""
         self.odometry_rows = odometry_rows if odometry_rows is not None else []
         self._odometry_logged = 0
+        self.pace_rtf = pace_rtf
+        """Free-running (``uavsar sim``): hold the vehicle clock to at most this many vehicle seconds
+        per wall second, for clients that command in wall time; None: as fast as PX4 answers."""
         self.stop_event = threading.Event()
         self.error: BaseException | None = None
         self.t_s = 0.0
@@ -243,6 +247,11 @@ class _Lockstep(threading.Thread):
         k = 0
         try:
             while not self.stop_event.is_set():
+                if self.pace_rtf is not None:  # the one wall-clock wait: pacing, never a decision
+                    ahead = self.sim.t_s / self.pace_rtf - (time.monotonic() - t0)
+                    if ahead > 0:
+                        time.sleep(min(ahead, 0.05))
+                        continue
                 step = self.sim.step(motors)
                 # on its feet: disarmed, or armed with motors that have not yet been able to lift
                 # it (latched off at the first lift-off thrust, until the next disarm)
@@ -425,7 +434,7 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
 
         landed = float(read_params(runner.config.params_file or install.params_file()).get("EKF2_MIN_RNG", 0.0)) or None
     odo_rows: list = []
-    loop_thread = _Lockstep(sim, bridge, config.max_sim_s, max(1, round(config.sim.physics_rate_hz / config.truth_rate_hz)),
+    loop_thread = Px4Lockstep(sim, bridge, config.max_sim_s, max(1, round(config.sim.physics_rate_hz / config.truth_rate_hz)),
                             landed_range_m=landed, recorder=recorder, odometry_rows=odo_rows)
     odo_stats = OdometryStats()
     # the lockstep loop's clock, watched by `_watch` and the bridge's stall timeout: waits in vehicle time alone
@@ -498,7 +507,7 @@ def run_px4_flight(mission: Callable[..., Awaitable[None]], config: Px4FlightCon
     return asyncio.run(fly_px4(mission, config, px4=px4, recorder=recorder))
 
 
-async def _watch(loop_thread: _Lockstep) -> None:
+async def _watch(loop_thread: Px4Lockstep) -> None:
     while True:
         raise_if_dead(loop_thread)
         await asyncio.sleep(0.1)
@@ -510,7 +519,7 @@ the record holds the state the mission left (its last wait saw PX4 disarm on the
 the HIL link's armed flag and ekf2's ODOMETRY after it come on their own)."""
 
 
-async def _record_after_mission(loop_thread: _Lockstep, vehicle_s: float, stall_s: float) -> None:
+async def _record_after_mission(loop_thread: Px4Lockstep, vehicle_s: float, stall_s: float) -> None:
     """Wait until the lockstep has run ``vehicle_s`` more of vehicle time; a loop that stands still
     for ``stall_s`` of wall time is an error."""
     t_end = loop_thread.t_s + vehicle_s
@@ -524,7 +533,7 @@ async def _record_after_mission(loop_thread: _Lockstep, vehicle_s: float, stall_
         await asyncio.sleep(0.01)
 
 
-async def _rtf_updater(ctx, loop_thread: _Lockstep) -> None:
+async def _rtf_updater(ctx, loop_thread: Px4Lockstep) -> None:
     t_prev, w_prev = loop_thread.t_s, time.monotonic()
     while True:
         await asyncio.sleep(1.0)

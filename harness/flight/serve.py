@@ -174,7 +174,7 @@ class Endpoints:
         return out
 
 
-class _Stop:
+class StopFlag:
     """SIGINT / SIGTERM to a flag while the vehicle waits; ignored while the outputs are written."""
 
     def __init__(self) -> None:
@@ -213,7 +213,7 @@ def serve(cfg: ServeConfig, echo: Callable[[str], None] = log.warning,
     check_stack_setup(fcfg)
     checks = sim_checks()
     mission_mod = types.SimpleNamespace(CHECKS=checks, DEFAULTS={})
-    stop = _Stop()
+    stop = StopFlag()
     stop.install()  # before anything starts: a Ctrl-C during the start-up is a stop like any other
     try:
         return _serve(cfg, fcfg, mission_mod, stop, echo, on_ready)
@@ -221,7 +221,7 @@ def serve(cfg: ServeConfig, echo: Callable[[str], None] = log.warning,
         stop.restore()
 
 
-def _serve(cfg: ServeConfig, fcfg: FlyConfig, mission_mod, stop: _Stop, echo, on_ready) -> dict:
+def _serve(cfg: ServeConfig, fcfg: FlyConfig, mission_mod, stop: StopFlag, echo, on_ready) -> dict:
     from harness.autopilots.embedded.mavlink_face import MavlinkFace
 
     checks = mission_mod.CHECKS

@@ -329,3 +329,39 @@ def test_ctrl_c_before_any_flight_writes_a_whole_report(tmp_path):
     from harness.logs.reader import FlightLogReader
 
     assert FlightLogReader(out / "flight.mcap", strict=True).read().get("/imu")
+
+
+# ---------------------------------------------------------------------------------------- PX4
+PX4_SIM_INSTANCE = 7
+"""A PX4 instance of its own (ports 4567, 14547, 14587, 18577, 14287) beside the other PX4 tests' 5 and 6."""
+
+
+@pytest.mark.px4
+@pytest.mark.flight
+@pytest.mark.slow
+def test_pymavlink_mission_on_px4_then_ctrl_c(tmp_path, px4_path):
+    """``uavsar sim --backend px4``: the same plain pymavlink client flies take-off / four waypoints /
+    land in AUTO.MISSION against a real PX4 SITL on the simulated vehicle, GPS-denied (the harness set
+    the EKF origin as a ground station would); Ctrl-C writes the report, the flight log and keeps the ULog."""
+    from harness.autopilots.px4.discover import check_ports
+
+    taken = [f"{n} {p['port']}" for n, p in check_ports(PX4_SIM_INSTANCE).items() if not p["free"]]
+    if taken:
+        pytest.skip(f"PX4 instance {PX4_SIM_INSTANCE} ports taken ({', '.join(taken)})")
+    out = tmp_path / "sim"
+    with running_sim(out, "--backend", "px4", "--px4", str(px4_path.binary), "--instance", str(PX4_SIM_INSTANCE)) as sim:
+        r = run_client("pymavlink_mission.py", "--url", f"udpin:0.0.0.0:{14540 + PX4_SIM_INSTANCE}")
+        assert r.returncode == 0, r.stdout + r.stderr + "".join(sim.stderr)[-3000:]
+        assert "landed and disarmed" in r.stdout
+        rc = sim.interrupt()
+    assert rc == 0, "".join(sim.stderr)[-3000:]
+    report = sim.report()
+    assert report["backend"] == "px4" and report["sim"]["origin"]["confirmed_at_s"] is not None
+    assert report["status"] == "completed" and report["sim"]["took_off"] is True
+    # ekf2 (from PX4's ULog) against the simulation's truth: the issue's 0.05 m/s, and the stability checks
+    assert report["odometry"]["velocity_mae_m_s"] <= 0.05
+    checks = {c["name"]: c for c in report["checks"]}
+    for name in ("autopilot velocity MAE", "max tilt", "no ground contact in flight", "landed and disarmed"):
+        assert checks[name]["passed"], checks[name]
+    assert_log(out / "flight.mcap")
+    assert report["px4"]["ulogs"] and Path(report["px4"]["ulogs"][-1]).stat().st_size > 0

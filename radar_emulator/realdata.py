@@ -157,13 +157,28 @@ class BagTime(str, Enum):
 class ImuLog:
     """IMU samples: ``t_s`` (K,), ``gyro_rad_s`` (K, 3), ``accel_m_s2`` (K, 3) in the IMU's own
     frame (the message's ``frame_id``), ``orientation_xyzw`` (K, 4; scalar last, all zeros when
-    the driver gives none)."""
+    the driver gives none); ``stamp_s`` (K,): each sample's header stamp, absolute seconds on the
+    sensor's own clock (0 where the driver sets none), whatever ``t_s`` was taken from."""
 
     t_s: np.ndarray
     gyro_rad_s: np.ndarray
     accel_m_s2: np.ndarray
     orientation_xyzw: np.ndarray
     frame_id: str
+    stamp_s: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class BaroLog:
+    """Barometer samples (sensor_msgs/FluidPressure) of ``topic``: ``t_s`` (K,) on the log's clock,
+    ``stamp_s`` (K,) header stamps (absolute, the sensor's clock), ``pressure_Pa`` (K,),
+    ``variance_Pa2`` (K,; 0 = unknown, REP 145)."""
+
+    topic: str
+    t_s: np.ndarray
+    stamp_s: np.ndarray
+    pressure_Pa: np.ndarray
+    variance_Pa2: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -180,7 +195,9 @@ class FieldLog:
     """A recorded flight or hand-held run: radar scans, IMU, and the clock they share.
 
     ``t0_s`` is the absolute time (s since the Unix epoch, on the chosen clock) that ``t_s = 0``
-    stands for; ``trigger_t_s`` the radar hardware-trigger times when the bag has them.
+    stands for; ``trigger_t_s`` the radar hardware-trigger times when the bag has them, and
+    ``trigger_stamp_s`` their header stamps (absolute, the sensor clock); ``baro`` the barometer
+    when one was asked for or found (``baro_note`` says which and how).
     """
 
     scans: tuple[RadarScan, ...]
@@ -188,6 +205,9 @@ class FieldLog:
     t0_s: float
     time_source: BagTime
     trigger_t_s: np.ndarray
+    trigger_stamp_s: np.ndarray | None = None
+    baro: BaroLog | None = None
+    baro_note: str = ""
 
     @property
     def n_scans(self) -> int:
@@ -204,6 +224,8 @@ def read_ti_mmwave_bag(
     imu_topic: str = "/sensor_platform/imu",
     trigger_topic: str | None = "/sensor_platform/radar_right/trigger",
     time_source: BagTime = BagTime.RECORD,
+    baro_topic: str | None = None,
+    find_baro: bool = False,
 ) -> FieldLog:
     """Read radar point clouds and IMU from a ti_mmwave_rospkg ROS 1 (or ROS 2) bag.
 
@@ -215,11 +237,13 @@ def read_ti_mmwave_bag(
     trigger_topic : std_msgs/Header trigger topic, or None (skipped when absent from the bag).
     time_source : RECORD (bag record time; default, because this driver leaves the scan header
         stamps at zero) or HEADER (message header stamps).
+    baro_topic : sensor_msgs/FluidPressure topic to read as the barometer (must be in the bag), or
+        None: with ``find_baro`` the bag's one FluidPressure topic when it has exactly one, else none.
 
     Raises
     ------
     RealDataError
-        Missing file or topic, or a point cloud without the five fields.
+        Missing file or topic, a topic of the wrong type, or a point cloud without the five fields.
     """
     from rosbags.highlevel import AnyReader
 
@@ -228,7 +252,8 @@ def read_ti_mmwave_bag(
         raise RealDataError(f"no such bag: {path}")
     time_source = BagTime(time_source)
     try:
-        return _read_ti_mmwave_bag(AnyReader, path, radar_topic, imu_topic, trigger_topic, time_source)
+        return _read_ti_mmwave_bag(AnyReader, path, radar_topic, imu_topic, trigger_topic, time_source, baro_topic,
+                                   find_baro)
     except RealDataError:
         raise
     except Exception as e:  # noqa: BLE001 - rosbags' errors (empty, truncated, not a bag) share no public base
@@ -236,11 +261,37 @@ def read_ti_mmwave_bag(
         raise RealDataError(f"{path.name}: cannot read bag ({size}): {type(e).__name__}: {e}") from None
 
 
+FLUID_PRESSURE = "sensor_msgs/msg/FluidPressure"
+
+
+def _baro_topic(path: Path, connections, baro_topic: str | None, find_baro: bool) -> tuple[str | None, str]:
+    """The barometer topic to read and a sentence saying how it was chosen."""
+    types: dict[str, set] = {}
+    for c in connections:
+        types.setdefault(c.topic, set()).add(c.msgtype)
+    if baro_topic is not None:
+        if baro_topic not in types:
+            raise RealDataError(f"{path.name}: no topic {baro_topic!r}; topics: {sorted(types)}")
+        if types[baro_topic] != {FLUID_PRESSURE}:
+            raise RealDataError(f"{path.name}: topic {baro_topic!r} is {', '.join(sorted(types[baro_topic]))}, "
+                                f"expected {FLUID_PRESSURE}")
+        return baro_topic, f"{baro_topic} (named in the field map)"
+    if not find_baro:
+        return None, "no barometer asked for"
+    found = sorted(t for t, ty in types.items() if ty == {FLUID_PRESSURE})
+    if len(found) == 1:
+        return found[0], f"{found[0]} (the bag's only {FLUID_PRESSURE} topic)"
+    if not found:
+        return None, f"none: the bag has no {FLUID_PRESSURE} topic"
+    return None, f"none: the bag has {len(found)} {FLUID_PRESSURE} topics ({', '.join(found)}); name one as topic_baro"
+
+
 def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str, trigger_topic: str | None,
-                        time_source: BagTime) -> FieldLog:
+                        time_source: BagTime, baro_topic: str | None = None, find_baro: bool = False) -> FieldLog:
     radar_raw: list[tuple[float, np.ndarray]] = []
     imu_rows: list[tuple] = []
-    trig: list[float] = []
+    trig: list[tuple[float, float]] = []
+    baro_rows: list[tuple[float, float, float, float]] = []
     frame_id = ""
     with AnyReader([path]) as reader:
         topics = {c.topic for c in reader.connections}
@@ -251,11 +302,13 @@ def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str,
             got = sorted({c.msgtype for c in reader.connections if c.topic == t})
             if got != [want]:
                 raise RealDataError(f"{path.name}: topic {t!r} is {', '.join(got)}, expected {want}")
-        wanted = [c for c in reader.connections if c.topic in {radar_topic, imu_topic, trigger_topic}]
+        baro_topic, baro_note = _baro_topic(path, reader.connections, baro_topic, find_baro)
+        wanted = [c for c in reader.connections if c.topic in {radar_topic, imu_topic, trigger_topic, baro_topic}]
         for conn, t_ns, raw in reader.messages(connections=wanted):
             msg = reader.deserialize(raw, conn.msgtype)
             header = msg if conn.topic == trigger_topic else msg.header
-            t = t_ns * 1e-9 if time_source is BagTime.RECORD else _stamp_s(header)
+            stamp = _stamp_s(header)
+            t = t_ns * 1e-9 if time_source is BagTime.RECORD else stamp
             if conn.topic == radar_topic:
                 pts = decode_pointcloud2(msg)
                 missing = {"x", "y", "z", "velocity", "intensity"} - set(pts.dtype.names or ())
@@ -266,10 +319,12 @@ def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str,
             elif conn.topic == imu_topic:
                 frame_id = header.frame_id
                 g, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
-                imu_rows.append((t, g.x, g.y, g.z, a.x, a.y, a.z, q.x, q.y, q.z, q.w))
+                imu_rows.append((t, g.x, g.y, g.z, a.x, a.y, a.z, q.x, q.y, q.z, q.w, stamp))
+            elif conn.topic == baro_topic:
+                baro_rows.append((t, stamp, float(msg.fluid_pressure), float(msg.variance)))
             else:
-                trig.append(t)
-    imu = np.asarray(imu_rows, dtype=np.float64).reshape(-1, 11)
+                trig.append((t, stamp))
+    imu = np.asarray(imu_rows, dtype=np.float64).reshape(-1, 12)
     firsts = [x for x in (radar_raw[0][0] if radar_raw else None, imu[0, 0] if len(imu) else None) if x is not None]
     t0 = min(firsts) if firsts else 0.0
     imu = imu[np.argsort(imu[:, 0], kind="stable")]
@@ -280,8 +335,18 @@ def _read_ti_mmwave_bag(AnyReader, path: Path, radar_topic: str, imu_topic: str,
         accel_m_s2=imu[:, 4:7],
         orientation_xyzw=imu[:, 7:11],
         frame_id=frame_id,
+        stamp_s=imu[:, 11],
     )
-    return FieldLog(scans=scans, imu=log, t0_s=t0, time_source=time_source, trigger_t_s=np.sort(np.asarray(trig)) - t0)
+    tr = np.asarray(trig, dtype=np.float64).reshape(-1, 2)
+    tr = tr[np.argsort(tr[:, 0], kind="stable")]
+    baro = None
+    if baro_topic is not None:
+        b = np.asarray(baro_rows, dtype=np.float64).reshape(-1, 4)
+        b = b[np.argsort(b[:, 0], kind="stable")]
+        baro = BaroLog(topic=baro_topic, t_s=b[:, 0] - t0, stamp_s=b[:, 1], pressure_Pa=b[:, 2], variance_Pa2=b[:, 3])
+        baro_note += f": {b.shape[0]} samples"
+    return FieldLog(scans=scans, imu=log, t0_s=t0, time_source=time_source, trigger_t_s=tr[:, 0] - t0,
+                    trigger_stamp_s=tr[:, 1], baro=baro, baro_note=baro_note)
 
 
 @dataclass(frozen=True)

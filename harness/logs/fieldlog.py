@@ -8,6 +8,7 @@ format of ``calib_ti_mmwave_rospkg.yaml`` plus two optional keys::
     topic_imu: "/sensor_platform/imu"            # sensor_msgs/Imu
     topic_radar_scan: "/ti_mmwave/radar_scan_pcl" # sensor_msgs/PointCloud2 (x, y, z, intensity, velocity)
     topic_radar_trigger: "/sensor_platform/radar_right/trigger"   # optional std_msgs/Header
+    topic_baro: "/sensor_platform/baro"   # optional sensor_msgs/FluidPressure [Pa]; null: none
     l_b_r_x: 0.03   # radar origin in the body (IMU) frame [m]
     l_b_r_y: 0.03
     l_b_r_z: -0.06
@@ -20,6 +21,10 @@ format of ``calib_ti_mmwave_rospkg.yaml`` plus two optional keys::
     imu_axes: flu   # optional: the IMU / body axes, flu (ROS REP 103, default) or frd
     time_source: record   # optional: record (bag record time, default) or header
     extrinsics_axes: rio  # optional: the radar frame q_b_r_* is given in: rio (default) or cloud
+
+Without ``topic_baro`` the bag's one sensor_msgs/FluidPressure topic is the barometer when it has
+exactly one (:attr:`FieldLog.baro_note <radar_emulator.realdata.FieldLog>` says so); ``topic_baro:
+null`` reads none. Only the PX4 replay uses it (ekf2's height reference).
 
 ``l_b_r_*`` / ``q_b_r_*`` are the rio project's calibration format (``ekf_rio``), and rio gives
 them for *its* radar frame, not the cloud's: its ego-velocity estimator (``reve``,
@@ -81,7 +86,9 @@ class FieldMap:
     """Topic names and radar extrinsics of a field log (see the module docstring).
 
     ``p_BR_m`` (3,) and ``R_BR`` (3, 3): radar origin and radar (the cloud's axes) -> body rotation in
-    the rig's own body axes ``body_axes``; ``extrinsics_axes`` says how ``q_b_r_*`` was read.
+    the rig's own body axes ``body_axes``; ``extrinsics_axes`` says how ``q_b_r_*`` was read;
+    ``baro_topic`` the barometer named (None: none named), ``find_baro`` look for one by type when
+    none is named (the map has no ``topic_baro`` key at all).
     """
 
     imu_topic: str
@@ -94,6 +101,8 @@ class FieldMap:
     radar_frame_s: float = float("nan")
     radar_rate_hz: float = float("nan")
     extrinsics_axes: ExtrinsicsAxes = ExtrinsicsAxes.RIO
+    baro_topic: str | None = None
+    find_baro: bool = True
 
     def __post_init__(self) -> None:
         if not (self.imu_topic and self.radar_topic):
@@ -106,7 +115,7 @@ class FieldMap:
 
 
 FIELD_MAP_KEYS = (
-    "topic_imu", "topic_radar_scan", "topic_radar_trigger",
+    "topic_imu", "topic_radar_scan", "topic_radar_trigger", "topic_baro",
     "l_b_r_x", "l_b_r_y", "l_b_r_z", "q_b_r_x", "q_b_r_y", "q_b_r_z", "q_b_r_w",
     "radar_frame_ms", "radar_rate", "imu_axes", "time_source", "extrinsics_axes",
 )
@@ -142,10 +151,11 @@ def read_field_map(path: str | Path) -> FieldMap:
     imu, radar = doc.get("topic_imu"), doc.get("topic_radar_scan")
     if not imu or not radar:
         raise LogError(f"{path.name}: needs topic_imu and topic_radar_scan, has {sorted(k for k in doc if k.startswith('topic_'))}")
+    baro = doc.get("topic_baro") or None
     return FieldMap(imu_topic=str(imu), radar_topic=str(radar), trigger_topic=doc.get("topic_radar_trigger"),
                     p_BR_m=cal.p_BR_B, R_BR=cal.R_BR @ _RZ_90 if ext is ExtrinsicsAxes.RIO else cal.R_BR,
                     body_axes=axes, time_source=ts, radar_frame_s=cal.radar_frame_s, radar_rate_hz=cal.radar_rate_hz,
-                    extrinsics_axes=ext)
+                    extrinsics_axes=ext, baro_topic=None if baro is None else str(baro), find_baro="topic_baro" not in doc)
 
 
 def find_field_map(bag: str | Path) -> Path | None:
@@ -197,7 +207,8 @@ def read_field_log(path: str | Path, field_map: FieldMap | str | Path | None = N
     fmap = field_map if isinstance(field_map, FieldMap) else read_field_map(field_map)
     try:
         log = read_ti_mmwave_bag(path, radar_topic=fmap.radar_topic, imu_topic=fmap.imu_topic,
-                                 trigger_topic=fmap.trigger_topic, time_source=fmap.time_source)
+                                 trigger_topic=fmap.trigger_topic, time_source=fmap.time_source,
+                                 baro_topic=fmap.baro_topic, find_baro=fmap.find_baro)
     except RealDataError as e:
         cls = MissingTopicError if "no topic" in str(e) else LogError
         raise cls(str(e)) from None

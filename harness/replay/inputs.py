@@ -78,7 +78,7 @@ class ReplayConfig:
     as rio's filter calibrates the radar's time offset)."""
     align_s: float = 1.0
     """Velocity aiding: the first ``align_s`` of IMU data, the rig still, give the initial attitude
-    (gravity), the gyro bias and the IMU's noise (see :func:`harness.replay.run.imu_noise_from_still`)."""
+    (gravity), the gyro bias and the IMU's noise (see :func:`imu_noise_from_still`)."""
 
     def __post_init__(self) -> None:
         if self.aiding is not None:
@@ -130,6 +130,52 @@ class ReplayInputs:
     sar_points: tuple = ()
     truth_points: tuple = ()
     issues: dict = field(default_factory=dict)
+    field_run: Any = None
+    """The :class:`harness.logs.fieldlog.FieldRun` a field log was read as (its clocks, barometer and
+    trigger stamps, which the PX4 replay needs); None for our own logs."""
+
+
+STILL_GYRO_MAX_RAD_S = 0.05
+"""The alignment second counts as still if no gyro axis deviates from its mean by more than this
+(rms) and ..."""
+STILL_ACCEL_MAX_M_S2 = 0.5
+"""... no accelerometer axis by more than this (rms): a hand held still, a vehicle on its feet with
+motors off. Otherwise the replay says so in its issues (the attitude is then the mean's, still
+gravity's direction to a few degrees)."""
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """The IMU over the alignment window: white-noise densities ``std * sqrt(dt)`` (the per-sample
+    standard deviation of a white sequence sampled every ``dt`` is ``N / sqrt(dt)``), the mean rate
+    (the gyro bias at rest) and whether the window was still."""
+
+    gyro_rad_s_rt_hz: float
+    accel_m_s2_rt_hz: float
+    gyro_mean_rad_s: tuple[float, float, float]
+    accel_std_m_s2: tuple[float, float, float]
+    gyro_std_rad_s: tuple[float, float, float]
+    rate_hz: float
+    n: int
+    still: bool
+
+
+def imu_noise_from_still(t_s: np.ndarray, gyro_B_rad_s: np.ndarray, accel_B_m_s2: np.ndarray,
+                         duration_s: float = 1.0) -> ImuNoise:
+    """Estimate the IMU's white noise and gyro bias over its first ``duration_s`` (see :class:`ImuNoise`)."""
+    t = np.asarray(t_s, float)
+    sel = t <= t[0] + duration_s
+    if sel.sum() < 3:
+        raise ReplayError(f"{int(sel.sum())} IMU samples in the first {duration_s} s: too few to align on")
+    g, a = np.asarray(gyro_B_rad_s, float)[sel], np.asarray(accel_B_m_s2, float)[sel]
+    dt = float(np.median(np.diff(t[sel])))
+    gs, as_ = g.std(axis=0), a.std(axis=0)
+    still = bool(gs.max() <= STILL_GYRO_MAX_RAD_S and as_.max() <= STILL_ACCEL_MAX_M_S2)
+    return ImuNoise(gyro_rad_s_rt_hz=float(np.sqrt(np.mean(gs**2) * dt)),
+                    accel_m_s2_rt_hz=float(np.sqrt(np.mean(as_**2) * dt)),
+                    gyro_mean_rad_s=tuple(float(x) for x in g.mean(axis=0)),
+                    accel_std_m_s2=tuple(float(x) for x in as_), gyro_std_rad_s=tuple(float(x) for x in gs),
+                    rate_hz=1.0 / dt if dt > 0 else float("nan"), n=int(sel.sum()), still=still)
 
 
 # ----------------------------------------------------------------------------------- loading
@@ -176,7 +222,7 @@ def _load_field(path: Path, cfg: ReplayConfig) -> ReplayInputs:
         scan_valid_t_s=scan_validity_times(scan_t, trig, run.field_map.radar_frame_s, run.field_map.radar_rate_hz, lag)
         if trig.size else None,
         trigger_t_s=trig if trig.size else None, radar_frame_s=run.field_map.radar_frame_s,
-        radar_rate_hz=run.field_map.radar_rate_hz, trigger_lag=lag if trig.size else None,
+        radar_rate_hz=run.field_map.radar_rate_hz, trigger_lag=lag if trig.size else None, field_run=run,
     )
 
 

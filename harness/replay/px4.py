@@ -43,7 +43,7 @@ from harness.replay.inputs import ReplayError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Px4ReplayConfig", "Px4ReplayError", "replay_px4"]
+__all__ = ["Px4ReplayConfig", "Px4ReplayError", "replay_px4", "replay_run_dir", "run_lockstep_session"]
 
 SENSOR_RATE_HZ = 50.0
 """Baro and mag rate of the synthesised samples (as ``SimConfig.baro_rate_hz`` / ``mag_rate_hz``)."""
@@ -326,30 +326,20 @@ class _ReplayLockstep(threading.Thread):
             self.wall_s = time.monotonic() - t0
 
 
-async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
+async def run_lockstep_session(runner, bridge, thread, cfg: Px4ReplayConfig, after_start=None):
+    """One PX4 replay session: ``bridge`` listens, ``runner`` starts PX4 (``after_start(runner)`` is
+    called once PX4 runs, before its start is checked), PX4 connects, the lockstep ``thread`` starts
+    (it needs ``odometry_ready``, ``t_s``, ``error`` and ``stop_event``), our MAVSDK system is found
+    and ekf2's ODOMETRY recorded (``backend.record_odometry``) until the thread ends; then everything
+    is torn down in order. Returns ``(rows, OdometryStats, error)``: the error is handed back, not
+    raised, so the caller can keep what was recorded."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
     from harness.autopilots.mavsdk_calls import install_call_executor
     from harness.autopilots.px4 import session as be
-    from harness.autopilots.px4.bridge import FlowNoiseModel, HilBridge
     from harness.autopilots.px4.discover import OFFBOARD_PORT_BASE
-    from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, read_params
-    from harness.world.sim import SimConfig, Simulation
     from missions.common import Drone
 
-    default = be.default_run_dir()
-    run_dir = (Path(cfg.run_dir) if cfg.run_dir else default.with_name(default.name.replace("px4-", "px4-replay-"))).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    file_params = read_params(install.params_file())
-    landed = float(file_params.get("EKF2_MIN_RNG", 0.06)) or 0.06  # the landed flow's distance, as the backend
-    streams, truth = load_streams(log_path, landed)
-    be.check_instance_ports(cfg.instance)
-    hover = be.hover_params(Simulation(SimConfig()))
-    runner = Px4Runner(install, run_dir, Px4RunConfig(
-        instance=cfg.instance, extra_params=(*hover, ("EKF2_BARO_CTRL", 0), *tuple(cfg.extra_params))))
-    bridge = HilBridge(cfg.instance, stall_timeout_s=cfg.stall_timeout_s, physics_dt_s=float(np.median(np.diff(streams.t_s))),
-                       alive_check=runner.poll, flow_noise=FlowNoiseModel(0.05, 0.5, 1))
-    thread = _ReplayLockstep(streams, bridge, cfg, landed)
     rows: list = []
     stats = be.OdometryStats()
     sdk = None
@@ -359,9 +349,8 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     try:
         bridge.listen()
         runner.start()
-        bridge.flow_noise = FlowNoiseModel(float(runner.params.get("EKF2_OF_N_MIN", 0.15)),
-                                           float(runner.params.get("EKF2_OF_N_MAX", 0.5)),
-                                           int(runner.params.get("EKF2_OF_QMIN", 1)) or 1)
+        if after_start is not None:
+            after_start(runner)
         runner.started_ok()
         await asyncio.get_running_loop().run_in_executor(None, bridge.accept, 60.0)
         thread.start()
@@ -377,11 +366,48 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
         await asyncio.sleep(0.3)  # the last ODOMETRY in flight
         if thread.error is not None:
             raise thread.error
-    except BaseException as e:  # noqa: BLE001 - re-raised below with what was recorded
+    except BaseException as e:  # noqa: BLE001 - handed back with what was recorded
         error = e
     finally:
         await be.tear_down([task] if task is not None else [], thread, cfg.stall_timeout_s + 5.0, sdk, runner, bridge,
                            executor=executor)
+    return rows, stats, error
+
+
+def replay_run_dir(cfg: Px4ReplayConfig) -> Path:
+    """PX4's run folder of a replay: ``cfg.run_dir``, else ``runs/px4-replay-<time>`` (created)."""
+    from harness.autopilots.px4 import session as be
+
+    default = be.default_run_dir()
+    run_dir = (Path(cfg.run_dir) if cfg.run_dir else default.with_name(default.name.replace("px4-", "px4-replay-"))).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir
+
+
+async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
+    from harness.autopilots.px4 import session as be
+    from harness.autopilots.px4.bridge import FlowNoiseModel, HilBridge
+    from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, read_params
+    from harness.world.sim import SimConfig, Simulation
+
+    run_dir = replay_run_dir(cfg)
+    file_params = read_params(install.params_file())
+    landed = float(file_params.get("EKF2_MIN_RNG", 0.06)) or 0.06  # the landed flow's distance, as the backend
+    streams, truth = load_streams(log_path, landed)
+    be.check_instance_ports(cfg.instance)
+    hover = be.hover_params(Simulation(SimConfig()))
+    runner = Px4Runner(install, run_dir, Px4RunConfig(
+        instance=cfg.instance, extra_params=(*hover, ("EKF2_BARO_CTRL", 0), *tuple(cfg.extra_params))))
+    bridge = HilBridge(cfg.instance, stall_timeout_s=cfg.stall_timeout_s, physics_dt_s=float(np.median(np.diff(streams.t_s))),
+                       alive_check=runner.poll, flow_noise=FlowNoiseModel(0.05, 0.5, 1))
+    thread = _ReplayLockstep(streams, bridge, cfg, landed)
+
+    def flow_noise_from_params(r) -> None:
+        bridge.flow_noise = FlowNoiseModel(float(r.params.get("EKF2_OF_N_MIN", 0.15)),
+                                           float(r.params.get("EKF2_OF_N_MAX", 0.5)),
+                                           int(r.params.get("EKF2_OF_QMIN", 1)) or 1)
+
+    rows, stats, error = await run_lockstep_session(runner, bridge, thread, cfg, flow_noise_from_params)
     a = np.array(rows, float).reshape(-1, 11)
     off = thread.offset_s if math.isfinite(thread.offset_s) else 0.0
     keep = a[:, 0] - off >= streams.t_s[0] - 1e-9 if math.isfinite(thread.offset_s) else np.zeros(a.shape[0], bool)

@@ -45,10 +45,12 @@ from harness.replay.figures import err_stats, interp_truth, odometry_figures
 from harness.replay.inputs import (
     Aiding,
     EkfBackend,
+    ImuNoise,
     Px4ReplayUnavailable,
     ReplayConfig,
     ReplayError,
     ReplayInputs,
+    imu_noise_from_still,
     is_our_log,
     load_inputs,
 )
@@ -100,49 +102,6 @@ EXTRINSIC_ROTATION_STD_RAD = math.radians(2.0)
 """The radar-to-IMU rotation's error a hand-eye calibration leaves, about 2 degrees (rio's ego-velocity
 estimator models 2 degrees, ``model_noise_offset_deg``): a velocity of the radar of speed ``|v|``
 is then wrong by ``|v| sin(2 deg)`` across it, the EKF's ``radar_velocity_noise_rel``."""
-STILL_GYRO_MAX_RAD_S = 0.05
-"""The alignment second counts as still if no gyro axis deviates from its mean by more than this
-(rms) and ..."""
-STILL_ACCEL_MAX_M_S2 = 0.5
-"""... no accelerometer axis by more than this (rms): a hand held still, a vehicle on its feet with
-motors off. Otherwise the replay says so in its issues (the attitude is then the mean's, still
-gravity's direction to a few degrees)."""
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """The IMU over the alignment window: white-noise densities ``std * sqrt(dt)`` (the per-sample
-    standard deviation of a white sequence sampled every ``dt`` is ``N / sqrt(dt)``), the mean rate
-    (the gyro bias at rest) and whether the window was still."""
-
-    gyro_rad_s_rt_hz: float
-    accel_m_s2_rt_hz: float
-    gyro_mean_rad_s: tuple[float, float, float]
-    accel_std_m_s2: tuple[float, float, float]
-    gyro_std_rad_s: tuple[float, float, float]
-    rate_hz: float
-    n: int
-    still: bool
-
-
-def imu_noise_from_still(t_s: np.ndarray, gyro_B_rad_s: np.ndarray, accel_B_m_s2: np.ndarray,
-                         duration_s: float = 1.0) -> ImuNoise:
-    """Estimate the IMU's white noise and gyro bias over its first ``duration_s`` (see :class:`ImuNoise`)."""
-    t = np.asarray(t_s, float)
-    sel = t <= t[0] + duration_s
-    if sel.sum() < 3:
-        raise ReplayError(f"{int(sel.sum())} IMU samples in the first {duration_s} s: too few to align on")
-    g, a = np.asarray(gyro_B_rad_s, float)[sel], np.asarray(accel_B_m_s2, float)[sel]
-    dt = float(np.median(np.diff(t[sel])))
-    gs, as_ = g.std(axis=0), a.std(axis=0)
-    still = bool(gs.max() <= STILL_GYRO_MAX_RAD_S and as_.max() <= STILL_ACCEL_MAX_M_S2)
-    return ImuNoise(gyro_rad_s_rt_hz=float(np.sqrt(np.mean(gs**2) * dt)),
-                    accel_m_s2_rt_hz=float(np.sqrt(np.mean(as_**2) * dt)),
-                    gyro_mean_rad_s=tuple(float(x) for x in g.mean(axis=0)),
-                    accel_std_m_s2=tuple(float(x) for x in as_), gyro_std_rad_s=tuple(float(x) for x in gs),
-                    rate_hz=1.0 / dt if dt > 0 else float("nan"), n=int(sel.sum()), still=still)
-
-
 def resolve_aiding(inp: ReplayInputs, cfg: ReplayConfig) -> Aiding:
     """``cfg.aiding``, or by default VELOCITY where the log has no down-looking range, else FLOW."""
     if cfg.aiding is not None:
@@ -426,6 +385,8 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
     n_scan = inp.scan_t_s.size
     v_R = np.full((n_scan, 3), np.nan)
     v_B = np.full((n_scan, 3), np.nan)
+    cov_R = np.full((n_scan, 3, 3), np.nan)
+    quality = np.full(n_scan, np.nan)
     valid = np.zeros(n_scan, bool)
     inlier_ratio = np.full(n_scan, np.nan)
     n_points = np.zeros(n_scan, int)
@@ -475,6 +436,8 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
             valid[s] = True
             v_R[s] = est.v_R_m_s
             v_B[s] = inp.R_BR @ est.v_R_m_s
+            cov_R[s] = est.covariance
+            quality[s] = est.quality
         if last_range is not None and last_range.valid and t - last_range.t_s < 0.5:
             dist: Any = last_range
         elif ranges:
@@ -525,6 +488,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         "issues": inp.issues,
         "velocity": {
             "t_s": inp.scan_t_s.tolist(), "v_B_radar_m_s": v_B.tolist(), "v_R_radar_m_s": v_R.tolist(),
+            "cov_R_radar_m2_s2": cov_R.tolist(), "quality": quality.tolist(),
             "valid": valid.tolist(), "inlier_ratio": inlier_ratio.tolist(), "n_points": n_points.tolist(),
             "v_B_ekf_m_s": ekf_v_B.tolist(), "reasons": dict(reasons),
         },

@@ -100,6 +100,7 @@ __all__ = [
     "quat_exp",
     "quat_to_R",
     "euler_from_R",
+    "radar_velocity_noise_m2_s2",
     "GRAVITY_M_S2",
 ]
 
@@ -200,6 +201,17 @@ def radar_extrinsics(p_BR_B, R_BR) -> dict[str, tuple[float, ...]]:
     q = Rotation.from_matrix(np.asarray(R_BR, float)).as_quat()
     return {"radar_pos_B_m": tuple(float(x) for x in np.asarray(p_BR_B, float).reshape(3)),
             "radar_q_BR_xyzw": tuple(float(x) for x in q / np.linalg.norm(q))}
+
+
+def radar_velocity_noise_m2_s2(cov_R_m2_s2: np.ndarray, v_R_m_s: np.ndarray, noise_m_s: float,
+                               noise_rel: float) -> np.ndarray:
+    """The radar-velocity update's noise (3, 3) [m^2/s^2], radar frame: the solver's covariance
+    (symmetrised) plus ``(noise_m_s^2 + (noise_rel |v_R|)^2) I`` (``EkfParams.radar_velocity_noise_m_s``,
+    ``radar_velocity_noise_rel``). The PX4 replay sends ekf2 the same noise, so both EKFs weigh a
+    scan alike."""
+    C = np.asarray(cov_R_m2_s2, float)
+    z = np.asarray(v_R_m_s, float).reshape(-1)
+    return 0.5 * (C + C.T) + np.eye(3) * (noise_m_s**2 + (noise_rel * float(z @ z) ** 0.5) ** 2)
 
 
 @dataclass(frozen=True)
@@ -726,7 +738,7 @@ class Ekf:
         H[:, _V] = R_RB @ R.T
         H[:, _TH] = R_RB @ _skew(v_B)
         H[:, _BG] = R_RB @ _skew(self._l_BR)
-        Rm = 0.5 * (C + C.T) + np.eye(3) * (p.radar_velocity_noise_m_s**2 + (p.radar_velocity_noise_rel * float(z @ z) ** 0.5) ** 2)
+        Rm = radar_velocity_noise_m2_s2(C, z, p.radar_velocity_noise_m_s, p.radar_velocity_noise_rel)
         if not math.isfinite(self._t_rv):
             # the first scan sets the velocity (the rig may be moving when the filter starts)
             R_NR = R @ self._R_BR

@@ -303,12 +303,16 @@ class HilBridge:
         too high. With the solver's own prior variance (``planar_vz_var_m2_s2``) the height is the
         range finder's again, as with flow. ekf2 reads only the diagonal, so the floor goes on the
         body axes the radar's z maps to.
+    send_truth : bool
+        Send HIL_STATE_QUATERNION (ground truth) when PX4 asks for it. False for a field log,
+        which has no truth: nothing is made up for it (PX4 then has no ``*_groundtruth`` topics).
     """
 
     def __init__(self, instance: int = 0, *, port: int | None = None, host: str = "127.0.0.1",
                  stall_timeout_s: float = 5.0, speed_factor: float = 1.0, physics_dt_s: float = 0.004,
                  alive_check: Callable[[], None] | None = None, flow_noise: FlowNoiseModel | None = None,
-                 ev_R_BR: np.ndarray | None = None, ev_elevation_var_m2_s2: float | None = None) -> None:
+                 ev_R_BR: np.ndarray | None = None, ev_elevation_var_m2_s2: float | None = None,
+                 send_truth: bool = True) -> None:
         if stall_timeout_s <= 0 or speed_factor <= 0 or physics_dt_s <= 0:
             raise ValueError("stall_timeout_s, speed_factor and physics_dt_s must be > 0")
         self.port = SIM_PORT_BASE + instance if port is None else port
@@ -320,6 +324,7 @@ class HilBridge:
         self.flow_noise = flow_noise
         self.ev_R_BR = None if ev_R_BR is None else np.asarray(ev_R_BR, float)
         self.ev_elevation_var_m2_s2 = ev_elevation_var_m2_s2
+        self.send_truth = send_truth
         self.stats = BridgeStats()
         self._mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
         self._mav.robust_parsing = True
@@ -464,7 +469,7 @@ class HilBridge:
             else:
                 self.stats.range_sent += 1
         iv = self.stats.hil_state_interval_us
-        if iv and t + 1e-9 >= self._next_state_t_s:
+        if iv and self.send_truth and t + 1e-9 >= self._next_state_t_s:
             self._send(hil_state_quaternion_msg(s))
             self.stats.state_sent += 1
             # keep the phase of the schedule (a 5 ms interval at 4 ms steps: 4 of every 5 steps)

@@ -151,12 +151,19 @@ of it back (``setExtVisionData``), which ``EKF2_EV_DELAY`` must not count twice.
 
 def ev_velocity_params(sim: Simulation) -> tuple[tuple[str, float], ...]:
     """PX4 parameters for the front radar's velocity as external vision (``--radar-aiding velocity``;
-    docs/px4.md "External-vision velocity"): EV velocity only, the solver's covariance governing
-    (``EKF2_EVV_NOISE`` at its 0.01 m/s minimum), a 5-sigma gate as the flow's, the mount's lever
-    arm, the scan's age at receipt as the delay, and no optical flow (the same radar must not be
-    fused twice). The down range stays the height reference."""
-    p = sim.config.front_mount.p_BR_B
-    delay_ms = 1e3 * (sim.radar_age_at_send_s - 0.5 * EKF2_PREDICT_S)
+    docs/px4.md "External-vision velocity"): :func:`ev_velocity_param_set` for the front mount
+    and the frame's age when the bridge sends it. The down range stays the height reference."""
+    return ev_velocity_param_set(sim.config.front_mount.p_BR_B, sim.radar_age_at_send_s)
+
+
+def ev_velocity_param_set(p_BR_B_m, age_at_send_s: float) -> tuple[tuple[str, float], ...]:
+    """EV velocity only, the solver's covariance governing (``EKF2_EVV_NOISE`` at its 0.01 m/s
+    minimum), a 5-sigma gate as the flow's, the radar's lever arm ``p_BR_B_m`` (body FRD [m];
+    ekf2 removes ``omega x EKF2_EV_POS``), the measurement's age when PX4 receives it
+    ``age_at_send_s`` less the half filter period ekf2 adds itself as ``EKF2_EV_DELAY``, and no
+    optical flow (the same radar must not be fused twice). Flights and field-log replays share it."""
+    p = np.asarray(p_BR_B_m, float)
+    delay_ms = 1e3 * (float(age_at_send_s) - 0.5 * EKF2_PREDICT_S)
     return (("EKF2_EV_CTRL", 4), ("EKF2_EV_NOISE_MD", 0), ("EKF2_EVV_NOISE", 0.01), ("EKF2_EVV_GATE", 5.0),
             ("EKF2_EV_QMIN", 1), ("EKF2_EV_POS_X", round(float(p[0]), 4)), ("EKF2_EV_POS_Y", round(float(p[1]), 4)),
             ("EKF2_EV_POS_Z", round(float(p[2]), 4)), ("EKF2_EV_DELAY", round(delay_ms, 1)), ("EKF2_OF_CTRL", 0))

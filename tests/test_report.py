@@ -26,6 +26,9 @@ def _result(rng, n: int = 50) -> dict:
     timeline = {"t_s": t.tolist(), "status": ["rejected_gate"] + ["fused"] * (n - 1),
                 "innovation": rng.normal(0, 0.02, (n, 3)).tolist(), "innovation_var": np.full((n, 3), 0.02**2).tolist(),
                 "nis": rng.chisquare(3, n).tolist()}
+    ekf = {"flow_status": {"fused": n}, "t_s": t.tolist(), "p_N_m": np.cumsum(v_t * 0.1, axis=0).tolist(),
+           "gyro_bias_B_rad_s": np.zeros((n, 3)).tolist(), "gyro_bias_std_rad_s": np.full((n, 3), 1e-3).tolist(),
+           "accel_bias_B_m_s2": np.zeros((n, 3)).tolist(), "accel_bias_std_m_s2": np.full((n, 3), 1e-2).tolist()}
     return {
         "log": "synthetic.mcap", "ekf_backend": "embedded", "source": "flight_log", "n_scans": n, "n_imu": 25 * n,
         "duration_s": float(t[-1]),
@@ -35,11 +38,12 @@ def _result(rng, n: int = 50) -> dict:
                      "valid": [True] * n},
         "valid_fraction": 1.0, "inlier_ratio_stats": {"n": n, "mean": 0.8, "median": 0.8, "p10": 0.65},
         "velocity_error_stats": {"x": {"n": n, "mean": 0.0, "std": 0.02, "rmse": 0.02, "median_abs": 0.01, "max_abs": 0.05}},
-        "ekf": {"flow_status": {"fused": n}, "t_s": t.tolist(), "p_N_m": np.cumsum(v_t * 0.1, axis=0).tolist(),
-                "gyro_bias_B_rad_s": np.zeros((n, 3)).tolist(), "gyro_bias_std_rad_s": np.full((n, 3), 1e-3).tolist(),
-                "accel_bias_B_m_s2": np.zeros((n, 3)).tolist(), "accel_bias_std_m_s2": np.full((n, 3), 1e-2).tolist()},
+        "ekf": ekf,
         "fusion_timeline": {"radar_velocity": timeline},
         "fusion": fusion_summary({"radar_velocity": timeline}),
+        # a second EKF on the same scans (a field log through ekf2 sets the embedded one beside it)
+        "embedded": {"ekf": ekf, "fusion_timeline": {"radar_velocity": timeline},
+                     "fusion": fusion_summary({"radar_velocity": timeline})},
         "altitude": {"t_s": t.tolist(), "fft_m": (h + rng.uniform(-0.03, 0.03, n)).tolist(),
                      "zoom_m": (h + rng.normal(0, 0.003, n)).tolist(), "truth_m": h.tolist(),
                      "table_ii": {"fft": {"n": n, "rmse": 0.018}, "zoom": {"n": n, "rmse": 0.003}}},
@@ -64,7 +68,7 @@ def test_all_figures_and_json(tmp_path, rng):
 
 def test_sections_only_when_data_has_them(tmp_path, rng):
     r = _result(rng)
-    for k in ("altitude", "sar", "point_cloud", "velocity_error_stats", "fusion_timeline", "fusion"):
+    for k in ("altitude", "sar", "point_cloud", "velocity_error_stats", "fusion_timeline", "fusion", "embedded"):
         r.pop(k)
     r["velocity"].pop("v_B_truth_m_s")
     r["ekf"] = {"flow_status": r["ekf"]["flow_status"]}  # no path, no bias states

@@ -70,11 +70,16 @@ class Px4ReplayConfig:
     few seconds); ``preroll_wall_timeout_s``: wall limit for PX4 to boot and MAVSDK to see it;
     ``stall_timeout_s``: lockstep stall limit (wall); ``odometry_rate_hz``: ODOMETRY rate asked;
     ``run_dir``: PX4's run folder (None: ``runs/px4-replay-<time>``); ``extra_params``: PX4
-    parameters after the GPS-denied file and :func:`hover_params`.
+    parameters after the GPS-denied file and :func:`hover_params` (field logs: after
+    :func:`harness.replay.px4_field.field_px4_params`); ``field_preroll_s``: field logs' pre-roll,
+    PX4 seconds from the lockstep's first step (a fixed PX4 time, not counted from when MAVSDK
+    first hears ODOMETRY, which depends on the host; longer only if no ODOMETRY has come by then,
+    and the result says so).
     """
 
     instance: int = 6
     preroll_s: float = 8.0
+    field_preroll_s: float = 12.0
     preroll_wall_timeout_s: float = 90.0
     stall_timeout_s: float = 10.0
     odometry_rate_hz: float = 50.0
@@ -84,7 +89,7 @@ class Px4ReplayConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.instance, int) and 0 <= self.instance <= 9):
             raise ValueError(f"Px4ReplayConfig.instance must be 0..9, got {self.instance!r}")
-        for name in ("preroll_s", "preroll_wall_timeout_s", "stall_timeout_s", "odometry_rate_hz"):
+        for name in ("preroll_s", "field_preroll_s", "preroll_wall_timeout_s", "stall_timeout_s", "odometry_rate_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Px4ReplayConfig.{name} must be a finite number > 0, got {v!r}")

@@ -135,16 +135,20 @@ def velocity_ekf_params(inp: ReplayInputs, cfg: ReplayConfig, base=None, doppler
     return params, noise
 
 
+def _backend(ekf: EkfBackend | str) -> EkfBackend:
+    try:
+        return EkfBackend(getattr(ekf, "value", ekf))
+    except ValueError:
+        raise ReplayError(f"unknown ekf {ekf!r}; use one of {[b.value for b in EkfBackend]}") from None
+
+
 def _make_ekf(ekf: EkfBackend | str | ReplayEkf, px4_path, cfg: ReplayConfig,
               inp: ReplayInputs | None = None) -> tuple[ReplayEkf, str]:
     if not isinstance(ekf, (str, EkfBackend)):
         if not isinstance(ekf, ReplayEkf):
             raise ReplayError(f"ekf object {type(ekf).__name__} lacks predict / fuse_flow / fuse_range / snapshot")
         return ekf, type(ekf).__name__
-    try:
-        backend = EkfBackend(getattr(ekf, "value", ekf))
-    except ValueError:
-        raise ReplayError(f"unknown ekf {ekf!r}; use one of {[b.value for b in EkfBackend]}") from None
+    backend = _backend(ekf)
     if backend is EkfBackend.PX4:
         raise ReplayError("ekf='px4' is replayed by replay() itself (harness.replay.px4), not stepped here")
     return make_embedded_ekf(cfg, inp=inp), backend.value
@@ -186,18 +190,60 @@ def _find_px4_or_raise(px4_path):
 
 
 def _replay_px4(log_path: Path, px4_path, cfg: ReplayConfig, px4_config=None) -> dict:
-    """``ekf="px4"``: the log's IMU, flow and range streamed through PX4 SITL's ekf2 in lockstep
-    (:func:`harness.replay.px4.replay_px4`); our flight logs only (the synthesised
-    magnetometer needs the truth attitude)."""
-    install = _find_px4_or_raise(px4_path)
+    """``ekf="px4"``: our flight logs stream their IMU, flow and range through PX4 SITL's ekf2 in
+    lockstep (:func:`harness.replay.px4.replay_px4`); field logs their IMU, barometer and the radar
+    as external-vision velocity, beside the embedded EKF on the same scans
+    (:func:`harness.replay.px4_field.replay_field_px4`, :func:`_replay_field_px4`)."""
     log_path = Path(log_path)
     if not log_path.exists():
         raise ReplayError(f"no such log: {log_path}")
-    if not is_our_log(log_path):
-        raise Px4ReplayUnavailable(f"--ekf px4 replays our flight logs (.mcap / ROS 2 bag with /imu, /aiding/flow, "
-                                   f"/truth/odometry); {log_path} is a field log: use --ekf embedded")
+    if not is_our_log(log_path) or not _has_our_imu(log_path):
+        return _replay_field_px4(log_path, px4_path, cfg, px4_config)
+    install = _find_px4_or_raise(px4_path)
     res = replay_px4(log_path, install, px4_config or Px4ReplayConfig(), cfg.score_window_s)
     return {"source": "flight_log", **res}
+
+
+def _has_our_imu(path: Path) -> bool:
+    """An MCAP / ROS 2 bag with our ``/imu`` (else it is a field log read with a field map)."""
+    import warnings
+
+    from harness.logs.reader import FlightLogReader, LogWarning
+    from harness.logs.schema import Topic
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        return Topic.IMU.value in FlightLogReader(path).topics
+
+
+def _replay_embedded(inp: ReplayInputs, cfg: ReplayConfig) -> tuple[ReplayInputs, dict]:
+    """The embedded EKF on ``inp`` as ``replay(ekf="embedded")`` runs it (the trigger lag calibrated
+    first where it applies); returns the inputs with that lag and the result."""
+    if cfg.scan_trigger_lag is None and inp.trigger_t_s is not None and resolve_aiding(inp, cfg) is Aiding.VELOCITY:
+        inp = calibrate_trigger_lag(inp, cfg)
+    return inp, run_replay(inp, make_embedded_ekf(cfg, inp=inp), cfg)
+
+
+def _replay_field_px4(log_path: Path, px4_path, cfg: ReplayConfig, px4_config=None) -> dict:
+    """A field log through ekf2: the log is read and its IMU checked for the lockstep first (bad
+    input is refused whether PX4 is there or not), then PX4 is found, the embedded replay runs (it
+    calibrates the scan-to-trigger lag and estimates every scan's velocity, which ekf2 then gets
+    unchanged), then PX4. The result is ekf2's, with the embedded EKF's beside it (``embedded``,
+    ``comparison``)."""
+    from harness.replay.px4_field import imu_step_clock, replay_field_px4
+
+    inp = load_inputs(log_path, cfg)
+    if inp.source != "field_log":
+        raise ReplayError(f"{log_path}: not a field log")
+    if resolve_aiding(inp, cfg) is not Aiding.VELOCITY:
+        raise Px4ReplayUnavailable(f"--ekf px4 on a field log sends the radar's velocity as ekf2 external vision; "
+                                   f"--aiding {cfg.aiding.value} needs a down range the log does not have: use --aiding velocity")
+    imu_step_clock(inp.field_run.imu_t_s, inp.field_run.log.imu.stamp_s, log_path.name)
+    install = _find_px4_or_raise(px4_path)
+    inp, emb = _replay_embedded(inp, cfg)
+    for line in inp.issues.get("messages", []):
+        log.warning("%s: %s", log_path.name, line)
+    return replay_field_px4(inp, emb, install, px4_config, cfg.align_s, log_path.name)
 
 
 @dataclass(frozen=True)
@@ -605,11 +651,14 @@ def replay(
     if isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}
+    elif isinstance(ekf, (str, EkfBackend)):
+        _backend(ekf)  # an unknown name is refused before the log is read
+        inp, result = _replay_embedded(load_inputs(log_path, cfg), cfg)
+        result = {"log": str(log_path), "ekf_backend": EkfBackend.EMBEDDED.value, **result}
+        for line in inp.issues.get("messages", []):
+            log.warning("%s: %s", Path(log_path).name, line)
     else:
         inp = load_inputs(log_path, cfg)
-        if (isinstance(ekf, (str, EkfBackend)) and cfg.scan_trigger_lag is None and inp.trigger_t_s is not None
-                and resolve_aiding(inp, cfg) is Aiding.VELOCITY):
-            inp = calibrate_trigger_lag(inp, cfg)
         engine, name = _make_ekf(ekf, px4_path, cfg, inp)
         result = run_replay(inp, engine, cfg)
         result = {"log": str(log_path), "ekf_backend": name, **result}

@@ -32,9 +32,13 @@ PX4's ``HIL_ACTUATOR_CONTROLS``), and what it is not:
   ("Without GPS and magnetometer"); no ``HIL_STATE_QUATERNION`` (``HilBridge(send_truth=False)``).
 * **pre-roll**: ekf2 aligns its tilt on a still IMU. The log's first ``ReplayConfig.align_s`` (it
   must be still: :func:`harness.replay.inputs.imu_noise_from_still`) is played over and over,
-  IMU and barometer, at the IMU's median step, until MAVSDK hears ekf2's ODOMETRY and
-  ``Px4ReplayConfig.preroll_s`` more PX4 seconds have passed; then the log itself. The result's
-  ``synthesised`` list names it, and everything else ekf2 saw that the log does not hold.
+  IMU and barometer, at the IMU's median step, for ``Px4ReplayConfig.field_preroll_s`` of PX4
+  time from the lockstep's first step (longer, and said so, only if MAVSDK has not yet heard
+  ekf2's ODOMETRY); then the log itself. The result's ``synthesised`` list names it, and
+  everything else ekf2 saw that the log does not hold. The pre-roll's length is PX4 time, not
+  wall time; what still depends on the host is where in it PX4's boot (rcS) starts ekf2 and when
+  lockstep begins (PX4 free-runs before its first answer): two runs on the demo bag differed by
+  0.005 in NIS mean and 0.0003 m/s in RMS.
 
 ekf2 runs **disarmed** (nothing flies): its land detector says "landed" throughout. What that
 changes for this set-up, read in v1.15.3 (``src/modules/ekf2/EKF/``): EV velocity fusion itself is
@@ -154,13 +158,13 @@ def imu_interval_problem(t_s: np.ndarray) -> str | None:
     if np.any(dt <= 0):
         k = int(np.argmax(dt <= 0))
         return f"stamps not increasing at sample {k + 1} (step {dt[k] * 1e3:.3f} ms)"
-    med = float(np.median(dt))
-    if 1.0 / med < IMU_RATE_MIN_HZ:
-        return f"rate {1.0 / med:.1f} Hz, below the {IMU_RATE_MIN_HZ:.0f} Hz ekf2 filters at"
+    mean = float((t[-1] - t[0]) / (t.size - 1))  # not the median: in bursts most steps are tiny
+    if 1.0 / mean < IMU_RATE_MIN_HZ:
+        return f"rate {1.0 / mean:.1f} Hz, below the {IMU_RATE_MIN_HZ:.0f} Hz ekf2 filters at"
     k = int(np.argmin(dt))
-    if dt[k] < IMU_STEP_MIN_FRACTION * med:
-        return (f"bursty: a step of {dt[k] * 1e3:.3f} ms at sample {k + 1} against the median "
-                f"{med * 1e3:.3f} ms")
+    if dt[k] < IMU_STEP_MIN_FRACTION * mean:
+        return (f"bursty: a step of {dt[k] * 1e3:.3f} ms at sample {k + 1} against the mean "
+                f"{mean * 1e3:.3f} ms")
     k = int(np.argmax(dt))
     if dt[k] > IMU_GAP_MAX_S:
         return f"a gap of {dt[k] * 1e3:.1f} ms at sample {k + 1} (at most {IMU_GAP_MAX_S * 1e3:.0f} ms)"

@@ -12,7 +12,8 @@ from harness.cli.common import emit_json, fail
 
 def replay(
     log: Path = typer.Argument(..., help="Our .mcap / ROS 2 bag, or a field log (ROS 1 .bag, ROS 2 bag)."),
-    ekf: str = typer.Option("embedded", help="embedded or px4."),
+    ekf: str = typer.Option("embedded", help="embedded or px4 (PX4 SITL's ekf2; on a field log the embedded EKF "
+                                             "runs beside it on the same scans)."),
     aiding: Optional[str] = typer.Option(None, help="flow (radar velocity as optical flow with the down range) or "
                                                     "velocity (the radar's 3-D velocity; the default where the log "
                                                     "has no down-looking range)."),

@@ -80,14 +80,17 @@ __all__ = [
     "ImuClock",
     "Px4Param",
     "build_field_schedule",
+    "ekf2_ev_fusion",
     "field_px4_params",
     "imu_interval_problem",
     "imu_step_clock",
+    "land_detector_summary",
     "match_nearest",
     "on_imu_clock",
     "read_ekf2_ulog",
     "replay_field_px4",
     "reset_times",
+    "synthesised_signals",
 ]
 
 IMU_RATE_MIN_HZ = 100.0
@@ -401,23 +404,27 @@ def build_field_schedule(inp: ReplayInputs, scans: dict, noise_m_s: float, noise
     age_needed = np.asarray(inp.scan_t_s, float) - t_valid
     use = valid & np.isfinite(t_valid) & np.all(np.isfinite(v_R), axis=1) & np.all(np.isfinite(cov.reshape(-1, 9)), axis=1)
     not_sent["scan_invalid"] = int((~valid).sum())
+    if (valid & ~use).any():
+        not_sent["scan_not_finite"] = int((valid & ~use).sum())
     inside = use & (t_valid >= t[0]) & (t_valid <= t[-1])
     not_sent["scan_outside_imu"] = int((use & ~inside).sum())
     hold = float(max(0.0, np.max(age_needed[inside]))) if inside.any() else 0.0
     if hold + IMU_GAP_MAX_S - 0.5 * EKF2_PREDICT_S > EV_DELAY_MAX_S:
         raise ReplayError(f"{name}: radar scans arrive up to {hold * 1e3:.0f} ms after they were measured; ekf2's "
                           f"EKF2_EV_DELAY goes to {EV_DELAY_MAX_S * 1e3:.0f} ms")
-    ev: list[EvSend] = []
+    ev: dict[int, EvSend] = {}
     for s in np.flatnonzero(inside):
         k = int(np.searchsorted(t, t_valid[s] + hold - 1e-9, side="left"))
         if k >= t.size:
             not_sent["scan_after_imu"] = not_sent.get("scan_after_imu", 0) + 1
             continue
+        if k in ev:  # two scans on one IMU step (closer than a step): the later one goes
+            not_sent["scan_same_step"] = not_sent.get("scan_same_step", 0) + 1
         C = radar_velocity_noise_m2_s2(cov[s], v_R[s], noise_m_s, noise_rel)
-        ev.append(EvSend(int(s), k, float(t_valid[s]), float(t[k] - t_valid[s]), v_R[s].copy(), C,
-                         float(qual[s]) if math.isfinite(qual[s]) else 0.0))
-    return FieldSchedule(clock, accel, gyro, baro_k.astype(int), baro_p, baro_age, tuple(ev), hold, t_valid,
-                         preroll_k, tuple(notes), not_sent)
+        ev[k] = EvSend(int(s), k, float(t_valid[s]), float(t[k] - t_valid[s]), v_R[s].copy(), C,
+                       float(qual[s]) if math.isfinite(qual[s]) else 0.0)
+    return FieldSchedule(clock, accel, gyro, baro_k.astype(int), baro_p, baro_age, tuple(ev[k] for k in sorted(ev)), hold,
+                         t_valid, preroll_k, tuple(notes), not_sent)
 
 
 # ----------------------------------------------------------------------------- parameters

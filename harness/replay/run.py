@@ -45,10 +45,12 @@ from harness.replay.figures import err_stats, interp_truth, odometry_figures
 from harness.replay.inputs import (
     Aiding,
     EkfBackend,
+    ImuNoise,
     Px4ReplayUnavailable,
     ReplayConfig,
     ReplayError,
     ReplayInputs,
+    imu_noise_from_still,
     is_our_log,
     load_inputs,
 )
@@ -100,49 +102,6 @@ EXTRINSIC_ROTATION_STD_RAD = math.radians(2.0)
 """The radar-to-IMU rotation's error a hand-eye calibration leaves, about 2 degrees (rio's ego-velocity
 estimator models 2 degrees, ``model_noise_offset_deg``): a velocity of the radar of speed ``|v|``
 is then wrong by ``|v| sin(2 deg)`` across it, the EKF's ``radar_velocity_noise_rel``."""
-STILL_GYRO_MAX_RAD_S = 0.05
-"""The alignment second counts as still if no gyro axis deviates from its mean by more than this
-(rms) and ..."""
-STILL_ACCEL_MAX_M_S2 = 0.5
-"""... no accelerometer axis by more than this (rms): a hand held still, a vehicle on its feet with
-motors off. Otherwise the replay says so in its issues (the attitude is then the mean's, still
-gravity's direction to a few degrees)."""
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """The IMU over the alignment window: white-noise densities ``std * sqrt(dt)`` (the per-sample
-    standard deviation of a white sequence sampled every ``dt`` is ``N / sqrt(dt)``), the mean rate
-    (the gyro bias at rest) and whether the window was still."""
-
-    gyro_rad_s_rt_hz: float
-    accel_m_s2_rt_hz: float
-    gyro_mean_rad_s: tuple[float, float, float]
-    accel_std_m_s2: tuple[float, float, float]
-    gyro_std_rad_s: tuple[float, float, float]
-    rate_hz: float
-    n: int
-    still: bool
-
-
-def imu_noise_from_still(t_s: np.ndarray, gyro_B_rad_s: np.ndarray, accel_B_m_s2: np.ndarray,
-                         duration_s: float = 1.0) -> ImuNoise:
-    """Estimate the IMU's white noise and gyro bias over its first ``duration_s`` (see :class:`ImuNoise`)."""
-    t = np.asarray(t_s, float)
-    sel = t <= t[0] + duration_s
-    if sel.sum() < 3:
-        raise ReplayError(f"{int(sel.sum())} IMU samples in the first {duration_s} s: too few to align on")
-    g, a = np.asarray(gyro_B_rad_s, float)[sel], np.asarray(accel_B_m_s2, float)[sel]
-    dt = float(np.median(np.diff(t[sel])))
-    gs, as_ = g.std(axis=0), a.std(axis=0)
-    still = bool(gs.max() <= STILL_GYRO_MAX_RAD_S and as_.max() <= STILL_ACCEL_MAX_M_S2)
-    return ImuNoise(gyro_rad_s_rt_hz=float(np.sqrt(np.mean(gs**2) * dt)),
-                    accel_m_s2_rt_hz=float(np.sqrt(np.mean(as_**2) * dt)),
-                    gyro_mean_rad_s=tuple(float(x) for x in g.mean(axis=0)),
-                    accel_std_m_s2=tuple(float(x) for x in as_), gyro_std_rad_s=tuple(float(x) for x in gs),
-                    rate_hz=1.0 / dt if dt > 0 else float("nan"), n=int(sel.sum()), still=still)
-
-
 def resolve_aiding(inp: ReplayInputs, cfg: ReplayConfig) -> Aiding:
     """``cfg.aiding``, or by default VELOCITY where the log has no down-looking range, else FLOW."""
     if cfg.aiding is not None:
@@ -176,16 +135,20 @@ def velocity_ekf_params(inp: ReplayInputs, cfg: ReplayConfig, base=None, doppler
     return params, noise
 
 
+def _backend(ekf: EkfBackend | str) -> EkfBackend:
+    try:
+        return EkfBackend(getattr(ekf, "value", ekf))
+    except ValueError:
+        raise ReplayError(f"unknown ekf {ekf!r}; use one of {[b.value for b in EkfBackend]}") from None
+
+
 def _make_ekf(ekf: EkfBackend | str | ReplayEkf, px4_path, cfg: ReplayConfig,
               inp: ReplayInputs | None = None) -> tuple[ReplayEkf, str]:
     if not isinstance(ekf, (str, EkfBackend)):
         if not isinstance(ekf, ReplayEkf):
             raise ReplayError(f"ekf object {type(ekf).__name__} lacks predict / fuse_flow / fuse_range / snapshot")
         return ekf, type(ekf).__name__
-    try:
-        backend = EkfBackend(getattr(ekf, "value", ekf))
-    except ValueError:
-        raise ReplayError(f"unknown ekf {ekf!r}; use one of {[b.value for b in EkfBackend]}") from None
+    backend = _backend(ekf)
     if backend is EkfBackend.PX4:
         raise ReplayError("ekf='px4' is replayed by replay() itself (harness.replay.px4), not stepped here")
     return make_embedded_ekf(cfg, inp=inp), backend.value
@@ -227,18 +190,60 @@ def _find_px4_or_raise(px4_path):
 
 
 def _replay_px4(log_path: Path, px4_path, cfg: ReplayConfig, px4_config=None) -> dict:
-    """``ekf="px4"``: the log's IMU, flow and range streamed through PX4 SITL's ekf2 in lockstep
-    (:func:`harness.replay.px4.replay_px4`); our flight logs only (the synthesised
-    magnetometer needs the truth attitude)."""
-    install = _find_px4_or_raise(px4_path)
+    """``ekf="px4"``: our flight logs stream their IMU, flow and range through PX4 SITL's ekf2 in
+    lockstep (:func:`harness.replay.px4.replay_px4`); field logs their IMU, barometer and the radar
+    as external-vision velocity, beside the embedded EKF on the same scans
+    (:func:`harness.replay.px4_field.replay_field_px4`, :func:`_replay_field_px4`)."""
     log_path = Path(log_path)
     if not log_path.exists():
         raise ReplayError(f"no such log: {log_path}")
-    if not is_our_log(log_path):
-        raise Px4ReplayUnavailable(f"--ekf px4 replays our flight logs (.mcap / ROS 2 bag with /imu, /aiding/flow, "
-                                   f"/truth/odometry); {log_path} is a field log: use --ekf embedded")
+    if not is_our_log(log_path) or not _has_our_imu(log_path):
+        return _replay_field_px4(log_path, px4_path, cfg, px4_config)
+    install = _find_px4_or_raise(px4_path)
     res = replay_px4(log_path, install, px4_config or Px4ReplayConfig(), cfg.score_window_s)
     return {"source": "flight_log", **res}
+
+
+def _has_our_imu(path: Path) -> bool:
+    """An MCAP / ROS 2 bag with our ``/imu`` (else it is a field log read with a field map)."""
+    import warnings
+
+    from harness.logs.reader import FlightLogReader, LogWarning
+    from harness.logs.schema import Topic
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        return Topic.IMU.value in FlightLogReader(path).topics
+
+
+def _replay_embedded(inp: ReplayInputs, cfg: ReplayConfig) -> tuple[ReplayInputs, dict]:
+    """The embedded EKF on ``inp`` as ``replay(ekf="embedded")`` runs it (the trigger lag calibrated
+    first where it applies); returns the inputs with that lag and the result."""
+    if cfg.scan_trigger_lag is None and inp.trigger_t_s is not None and resolve_aiding(inp, cfg) is Aiding.VELOCITY:
+        inp = calibrate_trigger_lag(inp, cfg)
+    return inp, run_replay(inp, make_embedded_ekf(cfg, inp=inp), cfg)
+
+
+def _replay_field_px4(log_path: Path, px4_path, cfg: ReplayConfig, px4_config=None) -> dict:
+    """A field log through ekf2: the log is read and its IMU checked for the lockstep first (bad
+    input is refused whether PX4 is there or not), then PX4 is found, the embedded replay runs (it
+    calibrates the scan-to-trigger lag and estimates every scan's velocity, which ekf2 then gets
+    unchanged), then PX4. The result is ekf2's, with the embedded EKF's beside it (``embedded``,
+    ``comparison``)."""
+    from harness.replay.px4_field import imu_step_clock, replay_field_px4
+
+    inp = load_inputs(log_path, cfg)
+    if inp.source != "field_log":
+        raise ReplayError(f"{log_path}: not a field log")
+    if resolve_aiding(inp, cfg) is not Aiding.VELOCITY:
+        raise Px4ReplayUnavailable(f"--ekf px4 on a field log sends the radar's velocity as ekf2 external vision; "
+                                   f"--aiding {cfg.aiding.value} needs a down range the log does not have: use --aiding velocity")
+    imu_step_clock(inp.field_run.imu_t_s, inp.field_run.log.imu.stamp_s, log_path.name)
+    install = _find_px4_or_raise(px4_path)
+    inp, emb = _replay_embedded(inp, cfg)
+    for line in inp.issues.get("messages", []):
+        log.warning("%s: %s", log_path.name, line)
+    return replay_field_px4(inp, emb, install, px4_config, cfg.align_s, log_path.name)
 
 
 @dataclass(frozen=True)
@@ -426,6 +431,8 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
     n_scan = inp.scan_t_s.size
     v_R = np.full((n_scan, 3), np.nan)
     v_B = np.full((n_scan, 3), np.nan)
+    cov_R = np.full((n_scan, 3, 3), np.nan)
+    quality = np.full(n_scan, np.nan)
     valid = np.zeros(n_scan, bool)
     inlier_ratio = np.full(n_scan, np.nan)
     n_points = np.zeros(n_scan, int)
@@ -475,6 +482,8 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
             valid[s] = True
             v_R[s] = est.v_R_m_s
             v_B[s] = inp.R_BR @ est.v_R_m_s
+            cov_R[s] = est.covariance
+            quality[s] = est.quality
         if last_range is not None and last_range.valid and t - last_range.t_s < 0.5:
             dist: Any = last_range
         elif ranges:
@@ -525,6 +534,7 @@ def run_replay(inp: ReplayInputs, ekf: ReplayEkf, cfg: ReplayConfig = ReplayConf
         "issues": inp.issues,
         "velocity": {
             "t_s": inp.scan_t_s.tolist(), "v_B_radar_m_s": v_B.tolist(), "v_R_radar_m_s": v_R.tolist(),
+            "cov_R_radar_m2_s2": cov_R.tolist(), "quality": quality.tolist(),
             "valid": valid.tolist(), "inlier_ratio": inlier_ratio.tolist(), "n_points": n_points.tolist(),
             "v_B_ekf_m_s": ekf_v_B.tolist(), "reasons": dict(reasons),
         },
@@ -641,11 +651,14 @@ def replay(
     if isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}
+    elif isinstance(ekf, (str, EkfBackend)):
+        _backend(ekf)  # an unknown name is refused before the log is read
+        inp, result = _replay_embedded(load_inputs(log_path, cfg), cfg)
+        result = {"log": str(log_path), "ekf_backend": EkfBackend.EMBEDDED.value, **result}
+        for line in inp.issues.get("messages", []):
+            log.warning("%s: %s", Path(log_path).name, line)
     else:
         inp = load_inputs(log_path, cfg)
-        if (isinstance(ekf, (str, EkfBackend)) and cfg.scan_trigger_lag is None and inp.trigger_t_s is not None
-                and resolve_aiding(inp, cfg) is Aiding.VELOCITY):
-            inp = calibrate_trigger_lag(inp, cfg)
         engine, name = _make_ekf(ekf, px4_path, cfg, inp)
         result = run_replay(inp, engine, cfg)
         result = {"log": str(log_path), "ekf_backend": name, **result}

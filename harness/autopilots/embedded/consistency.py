@@ -10,6 +10,8 @@ from collections import Counter
 
 import numpy as np
 
+from uavsar.consistency import nis_band, nis_mean_band
+
 DOF = {"flow": 2, "range": 1, "baro": 1, "mag": 1, "radar_velocity": 3}
 """Degrees of freedom of each source's update (the length of its innovation)."""
 
@@ -18,9 +20,7 @@ def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray |
     """Per aiding source: counts (fused / gated / invalid / resets and the rest), the fraction of
     valid measurements fused, and the NIS of the tested ones (fused or gated) against its chi-square:
     the mean with its 95 % band for that many samples (``chi2(n dof) / n``) and the share of samples
-    inside the single-sample 95 % band."""
-    from scipy.stats import chi2
-
+    inside the single-sample 95 % band (both bands: `uavsar.consistency`)."""
     out: dict = {}
     for name, f in fusion.items():
         st = Counter(f["status"])
@@ -30,7 +30,7 @@ def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray |
         tested = np.isin(status, ["fused", "rejected_gate"]) & np.isfinite(nis)
         n_valid = int(sum(v for k, v in st.items() if k not in ("invalid", "low_quality", "out_of_range")))
         fused = st.get("fused", 0) + st.get("reset", 0) + st.get("initialised", 0)
-        band1 = [float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))]
+        band1 = list(nis_band(dof))
         n = int(tested.sum())
         rec = {
             "counts": {"fused": st.get("fused", 0), "gated": st.get("rejected_gate", 0), "invalid": st.get("invalid", 0),
@@ -41,7 +41,7 @@ def fusion_summary(fusion: dict[str, dict[str, list]], valid_scans: np.ndarray |
             "dof": dof, "nis_n": n,
             "nis_mean": float(nis[tested].mean()) if n else float("nan"),
             "nis_median": float(np.median(nis[tested])) if n else float("nan"),
-            "nis_mean_band_95": [float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)] if n else [],
+            "nis_mean_band_95": list(nis_mean_band(n, dof)) if n else [],
             "nis_band_95": band1,
             "nis_inside_band_fraction": float(np.mean((nis[tested] >= band1[0]) & (nis[tested] <= band1[1]))) if n else float("nan"),
         }

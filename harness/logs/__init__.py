@@ -6,6 +6,8 @@
 - :mod:`harness.logs.reader`: :class:`FlightLogReader` (our MCAP and ROS 2 db3 logs).
 - :mod:`harness.logs.fieldlog`: ROS 1 / ROS 2 field bags with a YAML topic / extrinsics map.
 - :mod:`harness.logs.captures`: captures users bring (DCA1000 ADC, CSV / NPZ / bag point clouds).
+- :mod:`harness.logs.ulog`: PX4 ULogs (:func:`read_ulog`: IMU, baro, mag, ekf2's estimate and aid
+  sources; :func:`aid_source_summary`).
 
 See ``docs/logs.md``.
 """

@@ -410,6 +410,15 @@ def test_format_bombs_are_refused_before_pyulog_expands_them(tmp_path):
     p2 = tmp_path / "loop.ulg"
     p2.write_bytes(_ulog_bytes({}, formats=("a:uint64_t timestamp;b x;", "b:a y;")))
     _refused(p2, "contains itself")
+    p3 = tmp_path / "deep.ulg"  # a chain of distinct formats deeper than Python's recursion limit
+    p3.write_bytes(_ulog_bytes({}, formats=tuple(f"f{i}:f{i + 1} x;" for i in range(3000)) + ("f3000:float x;",)))
+    _refused(p3, "nest over")
+    # one subscription of 60,000 fields repeated 20 times: each expansion passes, together 1.2e6
+    p4 = tmp_path / "subscriptions.ulg"
+    fmt = "wide:uint64_t timestamp;float[59999] x;"
+    p4.write_bytes(_ulog_bytes({}, formats=(fmt,)) + b"".join(
+        _msg("A", struct.pack("<BH", i, i) + b"wide") for i in range(20)))
+    _refused(p4, "MAX_SUBSCRIBED_FIELDS")
 
 
 def test_a_definitions_record_past_the_end_ends_in_a_refusal(tmp_path):

@@ -34,7 +34,9 @@ rows with NaN or inf where a number is needed (dropped, counted per topic); rows
 so that their counts are ekf2's); a topic whose fields are not the expected ones (not read).
 What is refused (:class:`UlogError`, one line naming the file): no such file, a directory, a file
 over ``max_bytes``, an empty file, one without the ULog magic, one whose formats nest without end
-or flatten to more than :data:`MAX_FORMAT_FIELDS` fields, one with no logged data at all.
+or flatten to more than :data:`MAX_FORMAT_FIELDS` fields, subscriptions that expand to more than
+:data:`MAX_SUBSCRIBED_FIELDS`, one pyulog reads over and over (:data:`READ_BUDGET_FACTOR`), one
+with no logged data at all.
 
 pyulog parses the whole file into memory; only the topics above are kept (the others are skipped
 as they are read), so memory grows with those topics, and the file size is bounded
@@ -46,6 +48,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import sys
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -62,6 +65,7 @@ __all__ = [
     "AID_SOURCE_PREFIX",
     "MAX_FORMAT_FIELDS",
     "MAX_MESSAGES",
+    "MAX_SUBSCRIBED_FIELDS",
     "MAX_ULOG_BYTES",
     "READ_BUDGET_EXTRA_BYTES",
     "READ_BUDGET_FACTOR",
@@ -87,7 +91,13 @@ MAX_FORMAT_FIELDS = 65_536
 """Most fields one message format may flatten to (nested types and arrays expanded). pyulog
 bounds each array at 65,535 elements but not their nesting: two 20-byte formats nesting arrays of
 65,535 elements would ask for 4e9 fields (memory without end). PX4's largest topics flatten to a
-few hundred fields."""
+few hundred fields (``ulog_stream`` 256, ``esc_status`` 144 in the logs of the tests)."""
+
+MAX_SUBSCRIBED_FIELDS = 1_000_000
+"""Most fields all of a log's subscriptions may flatten to together: pyulog expands the format of
+every subscription it meets, kept or not, so a small file repeating one large subscription could
+ask for hours of work. PX4's logs subscribe 40-100 topics of 1,000-4,000 fields in all (3,805 in the
+full v1.15.3 SITL hover log the tests' one was cut from, 1,168 in pyulog's ``sample.ulg``)."""
 
 MAX_MESSAGES = 200
 """Logged text messages (PX4's console ``mavlink_log`` / ``PX4_INFO`` lines) kept in
@@ -272,16 +282,26 @@ class UlogData:
 # --------------------------------------------------------------------------------------------
 # Reading
 # --------------------------------------------------------------------------------------------
+class _FieldBudgetExceeded(Exception):
+    """The log's subscriptions flatten to more than MAX_SUBSCRIBED_FIELDS fields (ends pyulog's parse)."""
+
+
 class _TopicFilter:
     """pyulog's ``message_name_filter_list``: asked ``name in filter`` for every subscription of
-    the log; answers for the topics read and records every name it is asked about."""
+    the log, after pyulog expanded its format; answers for the topics read, records every name it
+    is asked about and stops the parse past :data:`MAX_SUBSCRIBED_FIELDS` expanded fields."""
 
-    def __init__(self) -> None:
+    def __init__(self, sizes: dict[str, int]) -> None:
         self.seen: set[str] = set()
+        self.sizes = sizes
+        self.fields = 0
 
     def __contains__(self, name: object) -> bool:
         name = str(name)
         self.seen.add(name)
+        self.fields += self.sizes.get(name, 0)
+        if self.fields > MAX_SUBSCRIBED_FIELDS:
+            raise _FieldBudgetExceeded
         return name in _TOPICS or name.startswith(AID_SOURCE_PREFIX)
 
 
@@ -333,9 +353,10 @@ class _TrackedFile:
         return start if asked == 3 else self.prev[0]
 
 
-def _check_formats(formats: dict, where: str) -> None:
+def _check_formats(formats: dict, where: str) -> dict[str, int]:
     """Refuse formats that nest themselves or flatten to more than MAX_FORMAT_FIELDS fields
-    (before pyulog expands them), so a small file cannot ask for unbounded memory."""
+    (before pyulog expands them), so a small file cannot ask for unbounded memory; the number of
+    fields each format flattens to."""
     sizes: dict[str, int] = {}
     visiting: set[str] = set()
 
@@ -358,8 +379,12 @@ def _check_formats(formats: dict, where: str) -> None:
         sizes[name] = n
         return n
 
-    for name in formats:
-        flat(name)
+    try:
+        for name in formats:
+            flat(name)
+    except RecursionError:
+        raise UlogError(f"{where}: message formats nest over {sys.getrecursionlimit()} deep: not a ULog PX4 wrote") from None
+    return sizes
 
 
 def _parse(p: Path, where: str, header_only: bool, topic_filter: _TopicFilter | None):
@@ -376,6 +401,9 @@ def _parse(p: Path, where: str, header_only: bool, topic_filter: _TopicFilter | 
                 ulog = ULog(tracked, topic_filter, disable_str_exceptions=True, parse_header_only=header_only)
         except ULogException as e:
             raise UlogError(f"{where}: not a readable ULog ({e})") from None
+        except _FieldBudgetExceeded:
+            raise UlogError(f"{where}: its subscriptions expand to over {MAX_SUBSCRIBED_FIELDS} fields "
+                            "(MAX_SUBSCRIBED_FIELDS): not a ULog PX4 wrote") from None
         except _ReadBudgetExceeded:
             raise UlogError(f"{where}: damaged ULog: pyulog read over {tracked.budget} bytes of this {size}-byte "
                             "file without reaching its end (READ_BUDGET_FACTOR)") from None
@@ -419,8 +447,7 @@ def read_ulog(path: str | Path, *, max_bytes: int | None = None) -> UlogData:
                         "log in memory; cut it (pyulog's ulog_extract_gps_dump or a shorter logging session)")
 
     head, _, _ = _parse(p, where, True, None)
-    _check_formats(head.message_formats, where)
-    topic_filter = _TopicFilter()
+    topic_filter = _TopicFilter(_check_formats(head.message_formats, where))
     ulog, tracked, printed = _parse(p, where, False, topic_filter)
     if not topic_filter.seen:
         raise UlogError(f"{where}: no logged topics ({size} bytes; the file ends in or right after its definitions)")

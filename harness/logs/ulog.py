@@ -5,7 +5,8 @@ IMU, baro and mag through SITL ekf2 with radar data from another log (drawing th
 estimate beside the new one), and ekf2's consistency on a PX4 flight from its logged aid sources
 (:func:`aid_source_summary`). See ``docs/logs.md`` ("PX4 ULogs").
 
-Topics read (instance 0 of a multi-instance topic; :attr:`UlogData.topics` counts the instances):
+Topics read (instance 0 of a multi-instance topic, or the lowest one logged; :attr:`UlogData.topics`
+counts the instances):
 
 ================  =======================================================================
 ``imu``           ``sensor_combined`` (``gyro_rad``, ``accelerometer_m_s2``; the accelerometer's
@@ -394,7 +395,11 @@ def _parse(p: Path, where: str, header_only: bool, topic_filter: _TopicFilter | 
 
     out = io.StringIO()
     size = p.stat().st_size
-    with open(p, "rb") as fh:
+    try:
+        fh = open(p, "rb")  # noqa: SIM115 - closed by the with below; an open error gets its own message
+    except OSError as e:
+        raise UlogError(f"{where}: cannot open it: {e.strerror or e}") from None
+    with fh:
         tracked = _TrackedFile(fh, READ_BUDGET_FACTOR * size + READ_BUDGET_EXTRA_BYTES)
         try:
             with contextlib.redirect_stdout(out):
@@ -444,7 +449,7 @@ def read_ulog(path: str | Path, *, max_bytes: int | None = None) -> UlogData:
         raise UlogError(f"{where}: empty file (0 bytes), not a ULog")
     if size > max_bytes:
         raise UlogError(f"{where}: {size} bytes, over the limit of {max_bytes} (MAX_ULOG_BYTES): pyulog holds the "
-                        "log in memory; cut it (pyulog's ulog_extract_gps_dump or a shorter logging session)")
+                        "log in memory; log fewer topics (SDLOG_PROFILE) or shorter sessions")
 
     head, _, _ = _parse(p, where, True, None)
     topic_filter = _TopicFilter(_check_formats(head.message_formats, where))

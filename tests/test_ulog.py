@@ -486,3 +486,22 @@ def test_nis_bands_hold_95_percent_of_consistent_draws(n, dof):
     assert abs(inside - 0.95) < 3 * np.sqrt(0.95 * 0.05 / 4000), inside
     assert nis_band(dof) == nis_mean_band(1, dof)
     assert lo < dof < hi
+
+
+def test_raw_topics_are_pyulogs_rows_and_only_those_asked(sitl, tmp_path):
+    """`read_ulog_topics` (the field replay's ekf2 topics) gives pyulog's own arrays for the topics asked,
+    nothing else, and refuses what `read_ulog` refuses."""
+    from harness.logs.ulog import read_ulog_topics
+
+    asked = ("estimator_aid_src_rng_hgt", "vehicle_attitude", "no_such_topic")
+    got = read_ulog_topics(sitl, asked)
+    assert set(got) == {"estimator_aid_src_rng_hgt", "vehicle_attitude"}
+    u = ULog(str(sitl), list(asked[:2]))
+    for name in got:
+        raw = u.get_dataset(name).data
+        assert set(got[name]) == set(raw)
+        np.testing.assert_array_equal(got[name]["timestamp"], raw["timestamp"])
+    empty = tmp_path / "empty.ulg"
+    empty.write_bytes(b"")
+    with pytest.raises(UlogError, match="empty.ulg"):
+        read_ulog_topics(empty, asked)

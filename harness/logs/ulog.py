@@ -80,6 +80,7 @@ __all__ = [
     "UlogError",
     "aid_source_summary",
     "read_ulog",
+    "read_ulog_topics",
 ]
 
 MAX_ULOG_BYTES = 2 * 2**30
@@ -292,10 +293,12 @@ class _TopicFilter:
     the log, after pyulog expanded its format; answers for the topics read, records every name it
     is asked about and stops the parse past :data:`MAX_SUBSCRIBED_FIELDS` expanded fields."""
 
-    def __init__(self, sizes: dict[str, int]) -> None:
+    def __init__(self, sizes: dict[str, int], topics: frozenset[str] | None = None) -> None:
         self.seen: set[str] = set()
         self.sizes = sizes
         self.fields = 0
+        self.topics = topics
+        """The topics read: None, those `read_ulog` uses (``_TOPICS`` and the aid sources)."""
 
     def __contains__(self, name: object) -> bool:
         name = str(name)
@@ -303,6 +306,8 @@ class _TopicFilter:
         self.fields += self.sizes.get(name, 0)
         if self.fields > MAX_SUBSCRIBED_FIELDS:
             raise _FieldBudgetExceeded
+        if self.topics is not None:
+            return name in self.topics
         return name in _TOPICS or name.startswith(AID_SOURCE_PREFIX)
 
 
@@ -437,6 +442,28 @@ def read_ulog(path: str | Path, *, max_bytes: int | None = None) -> UlogData:
         A file that is missing, a directory, empty, over ``max_bytes``, not a ULog, or holds no
         logged data; one line naming the file.
     """
+    p, where, size = _checked_file(path, max_bytes)
+    head, _, _ = _parse(p, where, True, None)
+    topic_filter = _TopicFilter(_check_formats(head.message_formats, where))
+    ulog, tracked, printed = _parse(p, where, False, topic_filter)
+    if not topic_filter.seen:
+        raise UlogError(f"{where}: no logged topics ({size} bytes; the file ends in or right after its definitions)")
+    return _ulog_data(p, size, ulog, tracked, printed, topic_filter.seen)
+
+
+def read_ulog_topics(path: str | Path, topics, *, max_bytes: int | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The field arrays of ``topics`` (instance 0) as pyulog names them (``innovation[0]``, ...),
+    read with `read_ulog`'s checks and limits; a topic the log lacks is absent. For a consumer that
+    needs topics or fields `UlogData` does not carry (the field-log replay reads ekf2's event and
+    status flags). Raises UlogError as `read_ulog`."""
+    p, where, _ = _checked_file(path, max_bytes)
+    head, _, _ = _parse(p, where, True, None)
+    ulog, _, _ = _parse(p, where, False, _TopicFilter(_check_formats(head.message_formats, where), frozenset(topics)))
+    return {d.name: {k: np.asarray(v) for k, v in d.data.items()} for d in ulog.data_list if d.multi_id == 0}
+
+
+def _checked_file(path: str | Path, max_bytes: int | None) -> tuple[Path, str, int]:
+    """``(path, its name for messages, size)`` of a file the reader may open, else UlogError."""
     p = Path(path)
     where = p.name or str(p)
     max_bytes = MAX_ULOG_BYTES if max_bytes is None else int(max_bytes)
@@ -450,13 +477,12 @@ def read_ulog(path: str | Path, *, max_bytes: int | None = None) -> UlogData:
     if size > max_bytes:
         raise UlogError(f"{where}: {size} bytes, over the limit of {max_bytes} (MAX_ULOG_BYTES): pyulog holds the "
                         "log in memory; log fewer topics (SDLOG_PROFILE) or shorter sessions")
+    return p, where, size
 
-    head, _, _ = _parse(p, where, True, None)
-    topic_filter = _TopicFilter(_check_formats(head.message_formats, where))
-    ulog, tracked, printed = _parse(p, where, False, topic_filter)
-    if not topic_filter.seen:
-        raise UlogError(f"{where}: no logged topics ({size} bytes; the file ends in or right after its definitions)")
 
+def _ulog_data(p: Path, size: int, ulog, tracked: _TrackedFile, printed: list[str], seen: set[str]) -> UlogData:
+    """`UlogData` from pyulog's parse (`read_ulog`'s second half)."""
+    where = p.name or str(p)
     issues: list[str] = []
     t0_us = int(ulog.start_timestamp)
     datasets: dict[str, list] = {}
@@ -529,7 +555,7 @@ def read_ulog(path: str | Path, *, max_bytes: int | None = None) -> UlogData:
         params={str(k): v for k, v in ulog.initial_parameters.items()},
         version=version,
         dropouts_ms=int(sum(int(d.duration) for d in ulog.dropouts)), n_dropouts=len(ulog.dropouts),
-        messages=messages, n_messages=len(msgs), topics=topics, all_topics=tuple(sorted(topic_filter.seen)),
+        messages=messages, n_messages=len(msgs), topics=topics, all_topics=tuple(sorted(seen)),
         issues=tuple(issues), truncated=truncated,
     )
 

@@ -611,30 +611,20 @@ ULOG_TOPICS = ("estimator_aid_src_ev_vel", "estimator_event_flags", "estimator_s
 
 def read_ekf2_ulog(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """ekf2's topics of a PX4 ULog (:data:`ULOG_TOPICS`, instance 0), each a dict of field arrays
-    as pyulog names them (``innovation[0]`` ...); a topic the log lacks is absent. One small
-    function so that the project's bounded ULog reader can take its place.
+    as pyulog names them (``innovation[0]`` ...); a topic the log lacks is absent. Read by the
+    project's one bounded ULog reader (`harness.logs.ulog.read_ulog_topics`).
 
     Raises
     ------
     ReplayError
-        No such file, one over :data:`MAX_ULOG_BYTES`, or one pyulog cannot read.
+        No such file, one over :data:`MAX_ULOG_BYTES`, or one the reader refuses.
     """
-    from pyulog import ULog
+    from harness.logs.ulog import UlogError, read_ulog_topics
 
-    path = Path(path)
-    if not path.is_file():
-        raise ReplayError(f"no such ULog: {path}")
-    if path.stat().st_size > MAX_ULOG_BYTES:
-        raise ReplayError(f"{path.name}: {path.stat().st_size} bytes, over MAX_ULOG_BYTES ({MAX_ULOG_BYTES})")
     try:
-        ulog = ULog(str(path), list(ULOG_TOPICS), parse_header_only=False)
-    except Exception as e:  # noqa: BLE001 - pyulog's errors share no base class
-        raise ReplayError(f"{path.name}: pyulog cannot read it: {type(e).__name__}: {e}") from None
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for d in ulog.data_list:
-        if d.multi_id == 0 and d.name in ULOG_TOPICS:
-            out[d.name] = {k: np.asarray(v) for k, v in d.data.items()}
-    return out
+        return read_ulog_topics(path, ULOG_TOPICS, max_bytes=MAX_ULOG_BYTES)
+    except UlogError as e:
+        raise ReplayError(str(e)) from None
 
 
 def _vec(d: dict, name: str, n: int = 3) -> np.ndarray:

@@ -15,9 +15,14 @@ simulated vehicle through the HIL bridge in lockstep, exactly as ``uavsar fly --
   expects.
 
 **EKF origin.** GPS-denied, PX4 has only a local position; a plan is in latitude and longitude. As
-a ground station does, the harness sends ``SET_GPS_GLOBAL_ORIGIN`` (the scene's geodetic origin,
-`harness.world.vehicle.GeoOrigin`) once ekf2 runs, and repeats it until PX4 reports that origin in
-``GPS_GLOBAL_ORIGIN`` (docs/px4.md, "GPS-denied missions"); the report says when (``sim.origin``).
+a ground station does, the harness sends ``SET_GPS_GLOBAL_ORIGIN`` (the scene's latitude and
+longitude, `harness.world.vehicle.GeoOrigin`) once ekf2 runs, and repeats it until PX4 reports that
+origin in ``GPS_GLOBAL_ORIGIN`` (docs/px4.md, "GPS-denied missions"); the report says when
+(``sim.origin``). Its altitude is sent as 0 m: ekf2 keeps the vehicle's altitude across the first
+origin, counted from 0 m when it had none, so an origin at the scene's 488 m moved ekf2's local z
+by +488 m; the take-off was planned from that height, and when the range finder reset it in the
+climb the vehicle landed again. Plans in altitudes relative to home (QGroundControl's default)
+are unaffected; AMSL altitudes read from 0 m.
 
 **Stop.** SIGINT / SIGTERM at any time, or with ``until_landed`` the first disarm on the ground
 after a take-off; then PX4 stops, and report.json, the PNGs, ``flight.mcap`` (ekf2's estimate
@@ -141,7 +146,7 @@ def _serve_px4(cfg: ServeConfig, fcfg: FlyConfig, install, stop: StopFlag, echo,
     loop = Px4Lockstep(sim, bridge, math.inf, max(1, round(sim.config.physics_rate_hz / 50.0)), landed_range_m=landed,
                      recorder=recorder, pace_rtf=cfg.speed_factor)
     o = sim.vehicle.origin
-    origin = OriginSender(cfg.instance, PX4_SYS_ID_BASE + cfg.instance, o.lat_deg, o.lon_deg, o.alt_m)
+    origin = OriginSender(cfg.instance, PX4_SYS_ID_BASE + cfg.instance, o.lat_deg, o.lon_deg, 0.0)  # see the module doc
     stopped_by, took_off, error = "signal", False, ""
     try:
         bridge.listen()
@@ -200,7 +205,8 @@ def _serve_px4(cfg: ServeConfig, fcfg: FlyConfig, install, stop: StopFlag, echo,
                       extra={"sim": {"free_running": True, "speed_factor": cfg.speed_factor, "stopped_by": stopped_by,
                                      "took_off": took_off, "api_udp_port": API_PORT_BASE + cfg.instance,
                                      "gcs_udp_port": GCS_PORT_BASE,
-                                     "origin": {"sent": origin.sent, "confirmed_at_s": origin.confirmed_at_s}}})
+                                     "origin": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": 0.0,
+                                                "sent": origin.sent, "confirmed_at_s": origin.confirmed_at_s}}})
 
 
 def _ekf2_from_ulog(ulogs: list, recorder):

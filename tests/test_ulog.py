@@ -505,3 +505,28 @@ def test_raw_topics_are_pyulogs_rows_and_only_those_asked(sitl, tmp_path):
     empty.write_bytes(b"")
     with pytest.raises(UlogError, match="empty.ulg"):
         read_ulog_topics(empty, asked)
+
+
+def test_ekf2_flow_nis_from_innovations_when_its_aid_source_was_not_logged(tmp_path):
+    """PX4 v1.15 SITL leaves the optical-flow aid source out of the ULog when flow starts after the
+    logger; the flight report then takes the flow's NIS from ekf2's innovation topics, each flow sample
+    once (the topic repeats it at every filter update) and only while flow fusion is on."""
+    from harness.autopilots.px4.consistency import ekf2_fusion_summary
+
+    f2 = [("uint64_t", "timestamp"), ("float[2]", "flow")]
+    innov = [0.1, -0.2, 0.3, 0.05, -0.1]  # x innovations of five flow samples; y = -x / 2
+    rows_i, rows_v, flags = [], [], []
+    for k, x in enumerate(innov):
+        for rep in range(3):  # each sample held over three filter updates
+            t = 1_000_000 + (3 * k + rep) * 10_000
+            rows_i.append({"timestamp": t, "flow": (x, -x / 2)})
+            rows_v.append({"timestamp": t, "flow": (0.01, 0.04)})
+    flags = [{"timestamp": 1_000_000, "cs_opt_flow": 0}, {"timestamp": 1_025_000, "cs_opt_flow": 1}]
+    p = tmp_path / "flow.ulg"
+    p.write_bytes(_ulog_bytes({"estimator_innovations": (f2, rows_i), "estimator_innovation_variances": (f2, rows_v),
+                               "estimator_status_flags": ([("uint64_t", "timestamp"), ("bool", "cs_opt_flow")], flags),
+                               "sensor_combined": ([("uint64_t", "timestamp")], [{"timestamp": 1_000_000}])}))
+    s = ekf2_fusion_summary(p)["optical_flow"]
+    used = np.array(innov[1:])  # the first sample was before flow fusion began (flags on at 25 ms)
+    assert s["samples"] == 4 and s["dof"] == 2
+    np.testing.assert_allclose(s["nis_mean_axes"], [np.mean(used**2 / 0.01), np.mean((used / 2) ** 2 / 0.04)], rtol=1e-5)

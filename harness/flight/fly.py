@@ -493,11 +493,26 @@ def px4_report(cfg: FlyConfig, mission_mod, result, status: str, wall_s: float, 
                      "sent": {"flow": b.flow_sent, "flow_invalid_not_sent": b.flow_skipped, "ev_velocity": b.ev_sent,
                               "ev_velocity_invalid_not_sent": b.ev_skipped, "range_valid": b.range_sent,
                               "range_invalid": b.range_skipped}}
+    report["ekf2_fusion"] = _ekf2_fusion(result.ulogs)
     report.update(extra or {})
     if recorder is not None:
         _close_flight_log(cfg, report, recorder)
     write_outputs(cfg, report, sim, rec)
     return report
+
+
+def _ekf2_fusion(ulogs: list) -> dict:
+    """ekf2's aid-source consistency from the flight's ULog (`harness.autopilots.px4.consistency`),
+    or why there is none."""
+    from harness.autopilots.px4.consistency import ekf2_fusion_summary
+    from harness.logs.ulog import UlogError
+
+    if not ulogs:
+        return {"skipped": "PX4 wrote no ULog"}
+    try:
+        return ekf2_fusion_summary(ulogs[-1])
+    except UlogError as exc:
+        return {"skipped": f"ULog unreadable: {exc}"}
 
 
 def build_report(cfg: FlyConfig, mission_mod, sim: Simulation, rec: FlightRecord, status: str, wall_s: float,

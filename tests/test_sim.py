@@ -336,23 +336,36 @@ PX4_SIM_INSTANCE = 7
 """A PX4 instance of its own (ports 4567, 14547, 14587, 18577, 14287) beside the other PX4 tests' 5 and 6."""
 
 
+PX4_CLIENTS = {
+    "pymavlink_mission": (("pymavlink_mission.py", "--url", "udpin:0.0.0.0:{port}"), "landed and disarmed"),
+    "mavsdk_plan": (("mavsdk_plan.py", str(ROOT / "missions" / "plans" / "lab_lateral.plan"), "--url",
+                     "udpin://0.0.0.0:{port}"), "Landed and disarmed"),
+    "mavsdk_offboard_velocity": (("mavsdk_offboard_velocity.py", "--url", "udpin://0.0.0.0:{port}"), "Landed and disarmed"),
+}
+"""The clients this project did not write, as they run against ``uavsar sim --backend px4``: the
+script and its arguments (``{port}``: PX4's API link, 14540 + instance), and what it prints at the end."""
+
+
 @pytest.mark.px4
 @pytest.mark.flight
 @pytest.mark.slow
-def test_pymavlink_mission_on_px4_then_ctrl_c(tmp_path, px4_path):
-    """``uavsar sim --backend px4``: the same plain pymavlink client flies take-off / four waypoints /
-    land in AUTO.MISSION against a real PX4 SITL on the simulated vehicle, GPS-denied (the harness set
-    the EKF origin as a ground station would); Ctrl-C writes the report, the flight log and keeps the ULog."""
+@pytest.mark.parametrize("client", sorted(PX4_CLIENTS))
+def test_clients_fly_against_uavsar_sim_on_px4_then_ctrl_c(tmp_path, px4_path, client):
+    """``uavsar sim --backend px4``: a plain pymavlink mission (take-off / four waypoints / land in
+    AUTO.MISSION), MAVSDK's own plan import and a MAVSDK offboard velocity script each fly a real PX4
+    SITL on the simulated vehicle, GPS-denied (the harness set the EKF origin as a ground station
+    would); Ctrl-C writes the report, the flight log and keeps the ULog."""
     from harness.autopilots.px4.discover import check_ports
 
     taken = [f"{n} {p['port']}" for n, p in check_ports(PX4_SIM_INSTANCE).items() if not p["free"]]
     if taken:
         pytest.skip(f"PX4 instance {PX4_SIM_INSTANCE} ports taken ({', '.join(taken)})")
     out = tmp_path / "sim"
+    args, done_line = PX4_CLIENTS[client]
     with running_sim(out, "--backend", "px4", "--px4", str(px4_path.binary), "--instance", str(PX4_SIM_INSTANCE)) as sim:
-        r = run_client("pymavlink_mission.py", "--url", f"udpin:0.0.0.0:{14540 + PX4_SIM_INSTANCE}")
+        r = run_client(args[0], *(a.format(port=14540 + PX4_SIM_INSTANCE) for a in args[1:]))
         assert r.returncode == 0, r.stdout + r.stderr + "".join(sim.stderr)[-3000:]
-        assert "landed and disarmed" in r.stdout
+        assert done_line in r.stdout
         rc = sim.interrupt()
     assert rc == 0, "".join(sim.stderr)[-3000:]
     report = sim.report()
@@ -363,5 +376,6 @@ def test_pymavlink_mission_on_px4_then_ctrl_c(tmp_path, px4_path):
     checks = {c["name"]: c for c in report["checks"]}
     for name in ("autopilot velocity MAE", "max tilt", "no ground contact in flight", "landed and disarmed"):
         assert checks[name]["passed"], checks[name]
+    assert report["stability"]["in_flight_s"] > 0.0
     assert_log(out / "flight.mcap")
     assert report["px4"]["ulogs"] and Path(report["px4"]["ulogs"][-1]).stat().st_size > 0

@@ -437,7 +437,8 @@ def _fly_px4(cfg: FlyConfig, mission_mod) -> dict:
     sim_cfg = px4_sim_config(cfg.aiding, scene=cfg.scene, seed=cfg.seed, faults=cfg.faults)
     pcfg = Px4FlightConfig(sim=sim_cfg, instance=cfg.instance, run_dir=out / "px4", mission_params=dict(cfg.mission_params),
                            wall_timeout_s=cfg.deadline_s, extra_params=tuple(cfg.px4_params),
-                           radar_aiding=RadarAiding(cfg.radar_aiding))
+                           radar_aiding=RadarAiding(cfg.radar_aiding),
+                           ekf_origin=getattr(mission_mod, "PLAN_PATH", None) is not None)
     t_wall = time.monotonic()
     status = "completed"
     from harness.autopilots.px4.bridge import PortInUseError

@@ -122,6 +122,10 @@ class Px4FlightConfig:
     radar_aiding: RadarAiding = RadarAiding.FLOW
     """``flow``: HIL_OPTICAL_FLOW as the paper; ``velocity``: the front radar's velocity as
     external-vision ODOMETRY (`harness.autopilots.px4.session.ev_velocity_params`)."""
+    ekf_origin: bool = False
+    """Set ekf2's global origin as a ground station does (`harness.autopilots.px4.session.OriginSender`,
+    the scene's latitude and longitude at 0 m): what a plan's latitudes and longitudes need
+    GPS-denied (AUTO.MISSION needs a global position). Offboard missions fly on local position alone."""
 
     def __post_init__(self) -> None:
         for name in ("speed_factor", "stall_timeout_s", "max_sim_s", "wall_timeout_s", "truth_rate_hz", "odometry_rate_hz"):
@@ -456,6 +460,8 @@ async def fly_px4(mission: Callable[..., Awaitable[None]], config: Px4FlightConf
             runner.started_ok()
         await asyncio.get_running_loop().run_in_executor(None, bridge.accept, 60.0 if runner else 300.0)
         loop_thread.start()
+        if config.ekf_origin and install is not None:
+            tasks.append(asyncio.create_task(_set_origin(config.instance, sim, loop_thread)))
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         await sdk.add_any_connection(f"udpin://0.0.0.0:{OFFBOARD_PORT_BASE + config.instance}")
         system = await our_autopilot(sdk, PX4_SYS_ID_BASE + config.instance, loop_thread)
@@ -505,6 +511,20 @@ def run_px4_flight(mission: Callable[..., Awaitable[None]], config: Px4FlightCon
                    px4: Px4Install | str | None = None, recorder=None) -> FlightResult:
     """Synchronous :func:`fly_px4` (runs its own event loop)."""
     return asyncio.run(fly_px4(mission, config, px4=px4, recorder=recorder))
+
+
+async def _set_origin(instance: int, sim: Simulation, loop_thread: Px4Lockstep) -> None:
+    """Send the EKF origin until PX4 confirms it (`OriginSender`; at 0 m: see `harness.flight.serve_px4`)."""
+    from harness.autopilots.px4.session import OriginSender
+
+    o = sim.vehicle.origin
+    sender = OriginSender(instance, PX4_SYS_ID_BASE + instance, o.lat_deg, o.lon_deg, 0.0)
+    try:
+        while sender.confirmed_at_s is None:
+            sender.poll(loop_thread.t_s)
+            await asyncio.sleep(0.1)
+    finally:
+        sender.close()
 
 
 async def _watch(loop_thread: Px4Lockstep) -> None:

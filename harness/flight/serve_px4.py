@@ -54,45 +54,6 @@ from harness.flight.serve import (
 
 log = logging.getLogger(__name__)
 
-ONBOARD_PORT_BASE = 14280
-"""PX4 SITL's onboard payload link listens on UDP 14280 + instance (``px4-rc.mavlink``)."""
-ORIGIN_RESEND_S = 1.0
-"""Wall seconds between SET_GPS_GLOBAL_ORIGIN attempts until PX4 confirms the origin."""
-
-
-class OriginSender:
-    """SET_GPS_GLOBAL_ORIGIN on PX4's onboard link, resent until GPS_GLOBAL_ORIGIN confirms it (pymavlink)."""
-
-    def __init__(self, instance: int, sys_id: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        from pymavlink import mavutil
-
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ONBOARD_PORT_BASE + instance}",
-                                               source_system=245, source_component=190)
-        self.sys_id = sys_id
-        self.lat_e7, self.lon_e7, self.alt_mm = round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3)
-        self.sent = 0
-        self.confirmed_at_s: float | None = None
-        self._next = 0.0
-
-    def poll(self, t_vehicle_s: float) -> None:
-        """Read what PX4 sent back; send again if due and not confirmed."""
-        while (m := self.conn.recv_match(blocking=False)) is not None:
-            if m.get_type() == "GPS_GLOBAL_ORIGIN" and abs(m.latitude - self.lat_e7) <= 1 \
-                    and abs(m.longitude - self.lon_e7) <= 1 and self.confirmed_at_s is None:
-                self.confirmed_at_s = t_vehicle_s
-                log.info("PX4 took the EKF origin (%.7f, %.7f, %.1f m) at t=%.1f s", self.lat_e7 * 1e-7,
-                         self.lon_e7 * 1e-7, self.alt_mm * 1e-3, t_vehicle_s)
-        now = time.monotonic()
-        if self.confirmed_at_s is None and now >= self._next:
-            self.conn.mav.set_gps_global_origin_send(self.sys_id, self.lat_e7, self.lon_e7, self.alt_mm,
-                                                     int(t_vehicle_s * 1e6))
-            self.sent += 1
-            self._next = now + ORIGIN_RESEND_S
-
-    def close(self) -> None:
-        self.conn.close()
-
-
 def serve_px4(cfg: ServeConfig, px4_path: str | None = None, echo: Callable[[str], None] = log.warning,
               on_ready: Callable[[Endpoints], None] | None = None) -> dict:
     """`harness.flight.serve.serve` on PX4 SITL (see the module docstring). Raises FlightSetupError for
@@ -126,7 +87,7 @@ def serve_px4(cfg: ServeConfig, px4_path: str | None = None, echo: Callable[[str
 def _serve_px4(cfg: ServeConfig, fcfg: FlyConfig, install, stop: StopFlag, echo, on_ready) -> dict:
     from harness.autopilots.px4.bridge import FlowNoiseModel, HilBridge
     from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, read_params
-    from harness.autopilots.px4.session import PX4_SYS_ID_BASE, hover_params
+    from harness.autopilots.px4.session import PX4_SYS_ID_BASE, OriginSender, hover_params
     from harness.flight.log_hook import FlightLogRecorder
     from harness.flight.px4 import FlightResult, Px4Lockstep, px4_sim_config
     from harness.world.sim import AidingMode, Simulation

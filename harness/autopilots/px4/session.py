@@ -169,6 +169,45 @@ def ev_velocity_param_set(p_BR_B_m, age_at_send_s: float) -> tuple[tuple[str, fl
             ("EKF2_EV_POS_Z", round(float(p[2]), 4)), ("EKF2_EV_DELAY", round(delay_ms, 1)), ("EKF2_OF_CTRL", 0))
 
 
+ONBOARD_PORT_BASE = 14280
+"""PX4 SITL's onboard payload link listens on UDP 14280 + instance (``px4-rc.mavlink``)."""
+ORIGIN_RESEND_S = 1.0
+"""Wall seconds between SET_GPS_GLOBAL_ORIGIN attempts until PX4 confirms the origin."""
+
+
+class OriginSender:
+    """SET_GPS_GLOBAL_ORIGIN on PX4's onboard link, resent until GPS_GLOBAL_ORIGIN confirms it (pymavlink)."""
+
+    def __init__(self, instance: int, sys_id: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ONBOARD_PORT_BASE + instance}",
+                                               source_system=245, source_component=190)
+        self.sys_id = sys_id
+        self.lat_e7, self.lon_e7, self.alt_mm = round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3)
+        self.sent = 0
+        self.confirmed_at_s: float | None = None
+        self._next = 0.0
+
+    def poll(self, t_vehicle_s: float) -> None:
+        """Read what PX4 sent back; send again if due and not confirmed."""
+        while (m := self.conn.recv_match(blocking=False)) is not None:
+            if m.get_type() == "GPS_GLOBAL_ORIGIN" and abs(m.latitude - self.lat_e7) <= 1 \
+                    and abs(m.longitude - self.lon_e7) <= 1 and self.confirmed_at_s is None:
+                self.confirmed_at_s = t_vehicle_s
+                log.info("PX4 took the EKF origin (%.7f, %.7f, %.1f m) at t=%.1f s", self.lat_e7 * 1e-7,
+                         self.lon_e7 * 1e-7, self.alt_mm * 1e-3, t_vehicle_s)
+        now = time.monotonic()
+        if self.confirmed_at_s is None and now >= self._next:
+            self.conn.mav.set_gps_global_origin_send(self.sys_id, self.lat_e7, self.lon_e7, self.alt_mm,
+                                                     int(t_vehicle_s * 1e6))
+            self.sent += 1
+            self._next = now + ORIGIN_RESEND_S
+
+    def close(self) -> None:
+        self.conn.close()
+
+
 def default_run_dir(root: Path | str = "runs") -> Path:
     """``runs/px4-<YYYYmmdd-HHMMSS>``: a fresh directory name for one PX4 run."""
     return Path(root) / f"px4-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"

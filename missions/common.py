@@ -266,6 +266,17 @@ async def wait_healthy(drone: Drone, ctx: MissionContext, vehicle_s: float = 120
 
     await wait_until(ok, ctx, vehicle_s, "a local position estimate")
     samples: list[tuple[float, float, float, float]] = []  # (t_s, down_m, speed_m_s, yaw_deg)
+    sigma = {"speed": 0.0, "down": 0.0}  # the estimator's own, from its ODOMETRY covariances
+    # a vehicle the harness did not build (PX4 SIH, a real one: no harness clock) is judged against what
+    # its estimator reports; the harness's own flights keep the bounds made for their radar estimate
+    own_vehicle = ctx.lockstep or ctx.watched_clock
+
+    async def follow_sigma() -> None:
+        async for od in drone.telemetry.subscribe_odometry():
+            s = estimator_sigmas(od)
+            sigma.update(speed=s["speed"], down=s["down"])
+
+    sigma_task = None if own_vehicle else asyncio.create_task(follow_sigma())
 
     async def settled() -> bool:
         pv = await first(drone.telemetry.subscribe_position_velocity_ned(), 10.0, "position_velocity_ned")
@@ -283,14 +294,50 @@ async def wait_healthy(drone: Drone, ctx: MissionContext, vehicle_s: float = 120
         downs = [s[1] for s in samples]
         yaw0 = samples[0][3]
         dyaw = [abs((s[3] - yaw0 + 180.0) % 360.0 - 180.0) for s in samples]
-        return (max(s[2] for s in samples) < max_speed_m_s and max(downs) - min(downs) < max_height_change_m
+        # the estimator's own uncertainty widens the speed and height bounds (3 sigma): a GNSS-aided
+        # height wanders by centimetres in 2 s where the radar's does not. Not the heading's: ekf2's
+        # yaw sigma is largest before the alignment this waits for
+        return (max(s[2] for s in samples) < max(max_speed_m_s, 3.0 * sigma["speed"])
+                and max(downs) - min(downs) < max(max_height_change_m, 3.0 * sigma["down"])
                 and max(dyaw) < max_heading_change_deg)
 
-    await wait_until(settled, ctx, vehicle_s, "the estimate to settle (at rest, steady height and heading)")
+    try:
+        await wait_until(settled, ctx, vehicle_s, "the estimate to settle (at rest, steady height and heading)")
+    finally:
+        if sigma_task is not None:
+            sigma_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await sigma_task
     ph = Phase("preflight", samples[0][0], info={"settle_s": settle_s})
     ctx.phases.append(ph)
     ctx.end(ph)
     ctx.log.info("estimate settled at t=%.1f s", ctx.now())
+
+
+def estimator_sigmas(od) -> dict[str, float]:
+    """The standard deviations an ODOMETRY reports (MAVSDK ``Odometry``): speed (the largest velocity
+    axis), down position and yaw [deg]; 0 for what it leaves unknown (NaN or no covariance). The
+    covariances are the 21-element upper triangles of MAVLink (diagonals at 0, 6, 11, 15, 18, 20)."""
+    def diag(cov, k: int) -> float:
+        m = list(getattr(cov, "covariance_matrix", []) or [])
+        v = float(m[k]) if len(m) > k else float("nan")
+        return math.sqrt(v) if math.isfinite(v) and v > 0 else 0.0
+
+    vel, pose = getattr(od, "velocity_covariance", None), getattr(od, "pose_covariance", None)
+    return {"speed": max(diag(vel, 0), diag(vel, 6), diag(vel, 11)), "down": diag(pose, 11),
+            "yaw_deg": math.degrees(diag(pose, 20))}
+
+
+async def request_streams(drone: Drone, rate_hz: float = 20.0) -> None:
+    """Ask for the telemetry a mission reads, at ``rate_hz`` (what an autopilot streams by default on a
+    link differs: PX4 SIH's onboard link sent no ATTITUDE). A refusal is logged, not fatal."""
+    t = drone.telemetry
+    for name, call in (("position_velocity_ned", t.set_rate_position_velocity_ned), ("attitude_euler", t.set_rate_attitude_euler),
+                       ("odometry", t.set_rate_odometry), ("landed_state", t.set_rate_landed_state)):
+        try:
+            await asyncio.wait_for(call(rate_hz), 10.0)
+        except Exception as exc:  # noqa: BLE001 - MAVSDK's TelemetryError or a timeout: the stream may still come
+            log.warning("telemetry rate of %s not set: %s", name, exc)
 
 
 async def arm_with_retries(drone: Drone, ctx: MissionContext, vehicle_s: float = 60.0, every_s: float = 1.0) -> None:
@@ -320,8 +367,15 @@ async def ned_position(drone: Drone) -> tuple[float, float, float]:
 
 
 async def heading_deg(drone: Drone) -> float:
-    att = await first(drone.telemetry.subscribe_attitude_euler(), 10.0, "attitude")
-    return float(att.yaw_deg)
+    """The vehicle's heading [deg]: from ATTITUDE, else from the ODOMETRY quaternion (PX4 SIH's onboard
+    link streams no ATTITUDE, and a rate asked for it was acknowledged but never sent)."""
+    try:
+        att = await first(drone.telemetry.subscribe_attitude_euler(), 3.0, "attitude")
+        return float(att.yaw_deg)
+    except MissionError:
+        od = await first(drone.telemetry.subscribe_odometry(), 10.0, "attitude or odometry")
+        q = od.q
+        return math.degrees(math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
 
 
 def smooth_step(u: float) -> float:
@@ -520,21 +574,122 @@ async def offboard_flight(drone: Drone, ctx: MissionContext, altitude_m: float):
         await land_and_disarm(drone, ctx, flight)
 
 
-def standalone_main(run: Callable[[Drone, MissionContext], Awaitable[None]], defaults: dict, doc: str) -> None:
-    """``main()`` of a mission: fly it alone against ``--url`` (wall-clock context)."""
+STANDALONE_CHECKS = ("max tilt", "horizontal tracking RMS", "vertical tracking RMS", "landed and disarmed")
+"""The stability checks that need no truth: a vehicle the harness did not build is judged on its own
+estimate (its attitude, its position against the mission's setpoints, its landed state)."""
+
+
+class TelemetryLog:
+    """A standalone flight's own telemetry (ODOMETRY: position, attitude; armed; landed state), for
+    the checks of `STANDALONE_CHECKS` (`standalone_report`)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[float, float, float, float, float]] = []  # (t, n, e, d, tilt_deg)
+        self.armed: bool | None = None
+        self.landed: str = ""
+
+    async def follow(self, drone: Drone, ctx: MissionContext) -> None:
+        async def odometry() -> None:
+            async for od in drone.telemetry.subscribe_odometry():
+                q = od.q
+                # tilt: the angle between body z and NED down, cos = 1 - 2 (x^2 + y^2)
+                c = min(max(1.0 - 2.0 * (q.x * q.x + q.y * q.y), -1.0), 1.0)
+                p = od.position_body
+                self.rows.append((ctx.now(), p.x_m, p.y_m, p.z_m, math.degrees(math.acos(c))))
+
+        async def armed() -> None:
+            async for a in drone.telemetry.subscribe_armed():
+                self.armed = bool(a)
+
+        async def landed() -> None:
+            async for ls in drone.telemetry.subscribe_landed_state():
+                self.landed = getattr(ls, "name", str(ls))  # the enum's name: str() gives its number
+
+        await asyncio.gather(odometry(), armed(), landed())
+
+
+def standalone_report(log_: TelemetryLog, ctx: MissionContext, checks, error: str = "") -> dict:
+    """Figures and `STANDALONE_CHECKS` of a standalone flight from its own telemetry: max tilt while
+    in the air, tracking RMS of the estimated position against the mission's setpoints (the
+    setpoint in force at each sample, after take-off: the first phase's end), landed and disarmed."""
+    import numpy as np
+
+    a = np.array(log_.rows, float).reshape(-1, 5)
+    sp = ctx.setpoints
+    t_air = min((ph.t_end_s for ph in ctx.phases if ph.name == "takeoff" and math.isfinite(ph.t_end_s)), default=math.inf)
+    t_land = min((ph.t_start_s for ph in ctx.phases if ph.name == "land"), default=math.inf)
+    air = (a[:, 0] >= t_air) & (a[:, 0] <= t_land)
+    h_rms = v_rms = float("nan")
+    if sp and air.any():
+        ts = np.array([s[0] for s in sp])
+        ps = np.array([s[1] for s in sp], float)
+        k = np.clip(np.searchsorted(ts, a[air, 0], side="right") - 1, 0, None)
+        err = a[air, 1:4] - ps[k]
+        h_rms = float(np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1))))
+        v_rms = float(np.sqrt(np.mean(err[:, 2] ** 2)))
+    stability = {"max_tilt_deg": float(a[air, 4].max()) if air.any() else float("nan"),
+                 "horizontal_rms_m": h_rms, "vertical_rms_m": v_rms,
+                 "landed": int(log_.armed is False and "ON_GROUND" in log_.landed.upper()), "samples": int(a.shape[0]),
+                 "last_armed": log_.armed, "last_landed_state": log_.landed}
+    res = []
+    for c in checks:
+        if c.name not in STANDALONE_CHECKS:
+            continue
+        v = stability[c.figure.split(".")[-1]]
+        ok = math.isfinite(v) and {"<=": v <= c.limit, "==": v == c.limit, ">=": v >= c.limit}[c.op]
+        res.append({"name": c.name, "figure": c.figure, "value": v, "op": c.op, "limit": c.limit, "passed": bool(ok)})
+    return {"stability": stability, "checks": res, "error": error,
+            "passed": not error and bool(res) and all(c["passed"] for c in res),
+            "phases": [[ph.name, ph.t_start_s, ph.t_end_s] for ph in ctx.phases]}
+
+
+def standalone_main(run: Callable[[Drone, MissionContext], Awaitable[None]], defaults: dict, doc: str,
+                    checks=STABILITY_CHECKS) -> None:
+    """``main()`` of a mission: fly it alone against ``--url`` (wall-clock context). ``--report PATH``
+    records the vehicle's own telemetry and writes the checks that need no truth (`standalone_report`);
+    the exit status is then 1 when one fails."""
+    import json
+    import sys
+    from pathlib import Path
+
     parser = argparse.ArgumentParser(description=doc)
     parser.add_argument("--url", default="udpin://0.0.0.0:14540", help="MAVLink connection URL")
+    parser.add_argument("--report", default=None, help="write the checks that need no truth to this JSON file")
     for k, v in defaults.items():
         parser.add_argument(f"--{k.replace('_', '-')}", type=type(v), default=v)
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     params = {k: getattr(args, k) for k in defaults}
+    ctx = MissionContext(params=params)
+    tlog = TelemetryLog()
+    error = ""
 
     async def go() -> None:
+        nonlocal error
         sdk, drone = await connect(args.url)
+        await request_streams(drone)
+        follower = asyncio.create_task(tlog.follow(drone, ctx)) if args.report else None
         try:
-            await run(drone, MissionContext(params=params))
+            await run(drone, ctx)
+            if follower is not None:
+                await asyncio.sleep(1.0)  # the landed state and the disarm after the mission's last wait
+        except MissionError as exc:
+            error = str(exc)
+            if not args.report:
+                raise
         finally:
+            if follower is not None:
+                follower.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await follower
             sdk.destroy()
 
     asyncio.run(go())
+    if args.report:
+        rep = standalone_report(tlog, ctx, checks, error)
+        tmp = Path(args.report + ".tmp")
+        tmp.write_text(json.dumps(rep, indent=1, default=float))
+        tmp.replace(args.report)
+        for c in rep["checks"]:
+            print(f"[{'PASS' if c['passed'] else 'FAIL'}] {c['name']}: {c['value']} {c['op']} {c['limit']}")
+        sys.exit(0 if rep["passed"] else 1)

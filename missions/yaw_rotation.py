@@ -45,7 +45,7 @@ async def run(drone: Drone, ctx: MissionContext) -> None:
 
 
 def main() -> None:
-    standalone_main(run, DEFAULTS, __doc__)
+    standalone_main(run, DEFAULTS, __doc__, CHECKS)
 
 
 if __name__ == "__main__":

@@ -104,6 +104,9 @@ class Px4RunConfig:
     params_file: Path | None = None
     extra_params: tuple[tuple[str, float | int], ...] = ()
     start_timeout_s: float = 30.0
+    ready_mark: str | None = None
+    """The console line that says PX4 is up; None: its simulator-connect step (an external simulator
+    model). PX4's own SIH model (``sihsim_quadx``) simulates itself: ``Startup script returned successfully``."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.instance, int) and 0 <= self.instance <= 9):
@@ -215,7 +218,9 @@ class Px4Runner:
             if missing:
                 raise Px4RunnerError(f"PX4 does not know parameters {sorted(set(missing))}: wrong parameter set "
                                      f"for {self.install.version}? Log: {self.log_path}")
-            if "Waiting for simulator" in text or "Simulator connected" in text:
+            up = (self.config.ready_mark in text) if self.config.ready_mark else \
+                ("Waiting for simulator" in text or "Simulator connected" in text)
+            if up:
                 if PARAMS_APPLIED_MARK not in text:
                     raise Px4RunnerError(f"PX4 started without the harness parameter set (rcS did not source "
                                          f"{self.run_dir / 'rc' / 'px4-rc.params'}); log {self.log_path}")

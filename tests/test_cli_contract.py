@@ -174,6 +174,7 @@ def test_fly_refuses_bad_input_before_take_off(capsys, tmp_path):
     assert_refused(cli(capsys, "fly", "--backend", "nosuch", "--out", out), "--backend")
     assert_refused(cli(capsys, "fly", "--aiding", "nosuch", "--backend", "embedded", "--out", out), "--aiding")
     assert_refused(cli(capsys, "fly", "--radar-aiding", "sideways", "--backend", "embedded", "--out", out), "--radar-aiding")
+    assert_refused(cli(capsys, "fly", "--backend", "px4", "--instance", "23", "--out", out), "0..9")  # was exit 3
     assert_refused(cli(capsys, "fly", "nosuch", "--backend", "embedded", "--out", out), "unknown mission")
     assert_refused(cli(capsys, "fly", "--scene", "nosuch", "--backend", "embedded", "--out", out), "nosuch")
     assert not out.exists()  # nothing made for a refused flight

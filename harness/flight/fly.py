@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.autopilots.px4.discover import MAX_INSTANCE
+from harness.autopilots.px4.discover import MAX_INSTANCE, PX4_MAX_INSTANCE
 from harness.flight.checks import evaluate_checks
 from harness.flight.lockstep import LOCKSTEP_STALL_S, Lockstep, PhysicsThread, StepHooks
 from harness.flight.record import FlightRecord
@@ -223,6 +223,9 @@ def check_stack_setup(cfg: FlyConfig) -> None:
 
     if not 0 <= cfg.instance <= MAX_INSTANCE:
         raise FlightSetupError(f"instance {cfg.instance} out of range 0..{MAX_INSTANCE} (MAVLink port 14540 + instance)")
+    if cfg.backend is Backend.PX4 and cfg.instance > PX4_MAX_INSTANCE:
+        raise FlightSetupError(f"instance {cfg.instance}: PX4 SITL instances are 0..{PX4_MAX_INSTANCE} (PX4 sends every "
+                               "instance above 9 to the same API port, 14549)")
     for name in ("max_rtf", "deadline_s"):
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v > 0):

@@ -40,6 +40,9 @@ GCS_PORT_BASE = 18570
 MAX_INSTANCE = OFFBOARD_LOCAL_PORT_BASE - OFFBOARD_PORT_BASE - 1
 """The highest instance id: 14540 + 39 < 14580, where PX4's own port block starts (every flight,
 embedded or PX4, takes UDP 14540 + instance)."""
+PX4_MAX_INSTANCE = 9
+"""The highest PX4 SITL instance: PX4's ``px4-rc.mavlink`` sends every instance above 9 to the same
+API port (14549), so two of them would answer one client."""
 
 
 class Px4NotFound(FileNotFoundError):
@@ -227,8 +230,8 @@ def port_free(port: int, kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1"
 
 def instance_ports(instance: int = 0) -> dict[str, tuple[int, str]]:
     """Ports one PX4 instance needs: name -> (port, 'tcp' | 'udp')."""
-    if not (isinstance(instance, int) and 0 <= instance <= 9):
-        raise ValueError(f"PX4 instance must be an int in 0..9, got {instance!r}")
+    if not (isinstance(instance, int) and 0 <= instance <= PX4_MAX_INSTANCE):
+        raise ValueError(f"PX4 instance must be an int in 0..{PX4_MAX_INSTANCE}, got {instance!r}")
     return {
         "simulator": (SIM_PORT_BASE + instance, "tcp"),
         "offboard_api": (OFFBOARD_PORT_BASE + instance, "udp"),

@@ -239,6 +239,12 @@ def test_replay_bad_input(capsys, tmp_path):
     assert_refused(cli(capsys, "replay", log, "--config", tmp_path / "nomap.yaml", "--out", out), "no such file")
     assert_refused(cli(capsys, "replay", log, "--ekf", "nosuch", "--out", out), "--ekf")
     assert_refused(cli(capsys, "replay", log, "--px4", "/opt/px4", "--out", out), "--px4")
+    # a PX4 ULog goes with our flight log's radar, through ekf2 only
+    ulg = tmp_path / "flight.ulg"
+    ulg.write_bytes(b"ULog")
+    assert_refused(cli(capsys, "replay", ulg, "--out", out), "--radar")
+    assert_refused(cli(capsys, "replay", log, "--radar", log, "--ekf", "px4", "--out", out), "only with a .ulg")
+    assert_refused(cli(capsys, "replay", ulg, "--radar", log, "--out", out), "--ekf px4")
     out.mkdir()
     (out / "report.html").write_text("old")
     assert_refused(cli(capsys, "replay", log, "--out", out), "--force")

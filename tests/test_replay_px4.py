@@ -110,3 +110,36 @@ def test_px4_replay_of_a_hover_tracks_the_truth(tmp_path, px4_path):
     e = res["ekf"]
     fig = odometry_figures(np.array(e["t_s"]), np.array(e["p_N_m"]), np.array(e["v_N_m_s"]), truth, span)
     assert fig["velocity_mae_m_s"] < 0.06, fig
+
+
+@pytest.mark.px4
+@pytest.mark.flight
+@pytest.mark.slow
+def test_px4_flights_ulog_with_its_log_replays_through_ekf2(tmp_path, px4_path):
+    """A PX4 flight leaves a ULog and the same flight log as the embedded backend; ``uavsar replay
+    FLIGHT.ulg --radar flight.mcap --ekf px4`` streams the ULog's own IMU, barometer and magnetometer
+    with the log's radar through a fresh ekf2 (the flight's EKF2_* parameters), and scores it
+    against the flight's ekf2 from the ULog.
+
+    Measured (lateral_pass, flow, PX4 1.15.3): 0.029 / 0.025 / 0.003 m/s RMS per NED axis, above
+    issue 19's 0.02 on x and y: the replay's ekf2 runs disarmed, so the land detector keeps it "on
+    the ground" (heading instead of 3-axis mag fusion, on-ground flow gating), which the flight's
+    was not. The bound here, 0.05 m/s, is a regression guard: twice what a replay with its sensor
+    streams mis-timed by one IMU step, or a synthesised magnetometer (0.030 / 0.005 / 0.009),
+    gives, and far under a filter that diverged (metres per second)."""
+    from harness.flight.fly import Backend, FlyConfig, fly
+    from harness.replay.run import replay
+    from harness.world.sim import AidingMode
+
+    out = tmp_path / "flight"
+    rep = fly(FlyConfig(mission="hover", mission_params={"hold_s": 6.0}, backend=Backend.PX4,
+                        px4_path=str(px4_path.binary), aiding=AidingMode.TRUTH, out=str(out), instance=6,
+                        progress=False, images=0))
+    assert rep["px4"]["ulogs"] and (out / "flight.mcap").is_file()
+    res = replay(rep["px4"]["ulogs"][-1], ekf="px4", px4_path=px4_path, radar_log=out / "flight.mcap",
+                 px4_config=Px4ReplayConfig(instance=6, run_dir=tmp_path / "px4"))
+    assert res["source"] == "ulog" and res["inputs"]["imu"] == res["inputs"]["baro"] == res["inputs"]["mag"] == "ULog"
+    against = res["against_flight_ekf2"]
+    assert against["n"] > 100
+    assert max(against["velocity_rms_m_s_axes"]) < 0.05, against["velocity_rms_m_s_axes"]
+    assert res["odometry"]["velocity_mae_m_s"] < 0.06, res["odometry"]  # and against the truth, as the log replay

@@ -18,6 +18,8 @@ def replay(
                                                     "velocity (the radar's 3-D velocity; the default where the log "
                                                     "has no down-looking range)."),
     px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL for --ekf px4."),
+    radar: Optional[Path] = typer.Option(None, "--radar", help="With a PX4 ULog as LOG: our flight log whose radar "
+                                                               "goes with the ULog's IMU, baro and mag (--ekf px4)."),
     config: Optional[Path] = typer.Option(None, help="YAML map of a field log: topic names and radar extrinsics "
                                                      "(refused for our own logs, which carry both)."),
     out: Path = typer.Option(Path("runs/replay"), help="Output directory (report.html, report.json, PNGs; an earlier "
@@ -38,7 +40,7 @@ def replay(
     if aiding is not None and aiding not in {a.value for a in Aiding}:
         fail(f"--aiding {aiding!r}: use {' or '.join(a.value for a in Aiding)}")
     cfg = ReplayConfig(field_map=config, aiding=aiding)
-    result = run_replay(log, ekf=ekf, px4_path=px4, config=cfg, out=out, force=force)
+    result = run_replay(log, ekf=ekf, px4_path=px4, config=cfg, out=out, force=force, radar_log=radar)
     if json_out:
         emit_json(result)
     else:

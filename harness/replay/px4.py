@@ -164,6 +164,10 @@ class _LogStreams:
     landed_T: np.ndarray
     radar_at: dict  # IMU index -> (flow, range)
     range_limits_m: tuple[float, float]
+    baro_at: dict | None = None
+    """IMU index -> the log's own barometer sample due then (a ULog's); None: the synthesised constant."""
+    mag_at: dict | None = None
+    """IMU index -> the log's own magnetometer sample (body FRD, gauss) due then; None: synthesised."""
 
 
 def _landed_flow(flow, gyro_B_rad_s: np.ndarray | None, d_m: float, t_s: float, dt_s: float = 0.1):
@@ -238,6 +242,58 @@ def load_streams(log_path: str | Path, landed_range_m: float):
     return streams, truth
 
 
+def load_ulog_streams(ulog_path: str | Path, radar_log: str | Path, landed_range_m: float):
+    """A PX4 ULog's own IMU, barometer and magnetometer (`harness.logs.ulog.read_ulog`: what PX4
+    received, at their stamps), with the radar's flow and range from our flight log ``radar_log``
+    (the same clock: PX4's lockstep time is the simulation's), re-indexed onto the ULog's IMU
+    stamps. Returns ``(_LogStreams, truth, ekf2, params)``: the truth of ``radar_log``, the ULog's
+    own ekf2 estimate (``t_s``, ``v_N``; None without one) to draw and score the new one against,
+    and the flight's ``EKF2_*`` parameters, so the replay runs the same filter."""
+    from harness.logs.ulog import UlogError, read_ulog
+
+    base, truth = load_streams(radar_log, landed_range_m)
+    try:
+        u = read_ulog(ulog_path)
+    except UlogError as e:
+        raise ReplayError(str(e)) from None
+    if u.imu is None or u.imu.t_s.size < 2:
+        raise ReplayError(f"{Path(ulog_path).name}: no IMU (sensor_combined / vehicle_imu): nothing to replay")
+    t0 = u.t0_us * 1e-6
+    t = u.imu.t_s + t0
+    keep = (t >= base.t_s[0]) & (t <= base.t_s[-1])
+    if keep.sum() < 2:
+        raise ReplayError(f"{Path(ulog_path).name}: its IMU ({t[0]:.1f}-{t[-1]:.1f} s) does not overlap "
+                          f"{Path(radar_log).name} ({base.t_s[0]:.1f}-{base.t_s[-1]:.1f} s): not the same flight")
+    t = t[keep]
+    tr = interp_truth(truth, t)
+    q = _slerp_q(truth, t)
+    landed = -tr["p_N"][:, 2] <= -truth["p_N"][0, 2] + LANDED_HEIGHT_MARGIN_M
+
+    def at(ts: np.ndarray, rows) -> dict:  # each sample at the first IMU step at or after its stamp
+        k = np.searchsorted(t, ts, side="left")
+        return {int(i): r for i, r in zip(k, rows) if i < t.size}
+
+    radar_at = {}
+    for fl, rng in base.radar_at.values():
+        k = int(np.searchsorted(t, fl.t_s, side="left"))
+        if k < t.size:
+            radar_at[k] = (fl, rng)
+    baro_at = None
+    if u.baro is not None:
+        b = u.baro
+        # the ISA pressure altitude where the log has none (HIL_SENSOR carries both; ekf2 reads the pressure)
+        alt = b.alt_m if b.alt_m is not None else 44330.77 * (1.0 - (b.pressure_pa / 101325.0) ** 0.190263)
+        baro_at = at(b.t_s + t0, [_Baro(float(p), float(a), float(c)) for p, a, c in zip(b.pressure_pa, alt, b.temperature_c)])
+    mag_at = at(u.mag.t_s + t0, list(u.mag.mag_B_gauss)) if u.mag is not None else None
+    streams = _LogStreams(t, u.imu.accel_B_m_s2[keep], u.imu.gyro_B_rad_s[keep], tr["p_N"], tr["v_N"], q,
+                          np.zeros((t.size, 3)), landed, radar_at, base.range_limits_m,
+                          baro_at=baro_at if baro_at is not None else {}, mag_at=mag_at)
+    e = u.ekf2
+    ekf2 = None if e is None else {"t_s": e.t_s + t0, "v_N": e.v_N, "topic": e.topic}
+    params = tuple(sorted((k, v) for k, v in u.params.items() if k.startswith("EKF2_")))
+    return streams, truth, ekf2, params
+
+
 def _slerp_q(truth: dict, t: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -281,10 +337,21 @@ class _ReplayLockstep(threading.Thread):
         s = self.s
         sensors = self._n_sent % self.sensor_every == 0
         self._n_sent += 1
+        if s.baro_at is not None:  # the log's own sensors: each sample at its stamp (the first one held in the pre-roll)
+            pre = not math.isfinite(self.offset_s)
+            baro = (s.baro_at.get(k) if not pre else (self._first(s.baro_at) if sensors else None))
+            mag = (s.mag_at.get(k) if not pre else (self._first(s.mag_at) if sensors else None)) if s.mag_at else None
+            state = _State(t_px4, s.state_p_T3[k], s.state_v_T3[k], s.state_q_T4[k], s.gyro_T3[k], s.accel_T3[k],
+                           self.geo.lat_deg, self.geo.lon_deg, float(self.geo.alt_m - s.state_p_T3[k, 2]))
+            return ReplayStep(state, _Imu(s.accel_T3[k], s.gyro_T3[k]), baro, None if mag is None else _Mag(mag), radar)
         state = _State(t_px4, s.state_p_T3[k], s.state_v_T3[k], s.state_q_T4[k], s.gyro_T3[k], s.accel_T3[k],
                        self.geo.lat_deg, self.geo.lon_deg, float(self.geo.alt_m - s.state_p_T3[k, 2]))
         return ReplayStep(state, _Imu(s.accel_T3[k], s.gyro_T3[k]), self.baro if sensors else None,
                           _Mag(s.mag_T3[k]) if sensors else None, radar)
+
+    @staticmethod
+    def _first(at: dict):
+        return at[min(at)] if at else None
 
     def _exchange(self, step: ReplayStep) -> None:
         self.bridge.send_step(step)
@@ -389,7 +456,7 @@ def replay_run_dir(cfg: Px4ReplayConfig) -> Path:
     return run_dir
 
 
-async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
+async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig, ulog_path: Path | None = None) -> dict:
     from harness.autopilots.px4 import session as be
     from harness.autopilots.px4.bridge import FlowNoiseModel, HilBridge
     from harness.autopilots.px4.runner import Px4RunConfig, Px4Runner, read_params
@@ -398,11 +465,17 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
     run_dir = replay_run_dir(cfg)
     file_params = read_params(install.params_file())
     landed = float(file_params.get("EKF2_MIN_RNG", 0.06)) or 0.06  # the landed flow's distance, as the backend
-    streams, truth = load_streams(log_path, landed)
+    ekf2_ref, flight_params = None, ()
+    if ulog_path is None:
+        streams, truth = load_streams(log_path, landed)
+    else:
+        streams, truth, ekf2_ref, flight_params = load_ulog_streams(ulog_path, log_path, landed)
     be.check_instance_ports(cfg.instance)
     hover = be.hover_params(Simulation(SimConfig()))
+    no_baro = () if streams.baro_at else (("EKF2_BARO_CTRL", 0),)  # a synthesised constant is never fused
+    # a ULog's flight: ekf2 with the flight's own EKF2_* parameters (the ULog's), so it is the same filter
     runner = Px4Runner(install, run_dir, Px4RunConfig(
-        instance=cfg.instance, extra_params=(*hover, ("EKF2_BARO_CTRL", 0), *tuple(cfg.extra_params))))
+        instance=cfg.instance, extra_params=(*hover, *no_baro, *flight_params, *tuple(cfg.extra_params))))
     bridge = HilBridge(cfg.instance, stall_timeout_s=cfg.stall_timeout_s, physics_dt_s=float(np.median(np.diff(streams.t_s))),
                        alive_check=runner.poll, flow_noise=FlowNoiseModel(0.05, 0.5, 1))
     thread = _ReplayLockstep(streams, bridge, cfg, landed)
@@ -425,16 +498,20 @@ async def _replay_async(log_path: Path, install, cfg: Px4ReplayConfig) -> dict:
         "ekf": {"t_s": (a[:, 0] - off).tolist(), "p_N_m": a[:, 1:4].tolist(), "v_N_m_s": a[:, 4:7].tolist(),
                 "q_NB": a[:, 7:11].tolist()},
         "n_imu": int(streams.t_s.size), "n_flow": len(streams.radar_at),
+        "inputs": {"imu": "ULog" if ulog_path else "flight log /imu",
+                   "baro": "ULog" if streams.baro_at else "synthesised: a constant ISA pressure, not fused (EKF2_BARO_CTRL 0)",
+                   "mag": "ULog" if streams.mag_at else "synthesised: the simulated Earth field rotated by the truth attitude",
+                   "radar": "flight log /aiding/flow and /aiding/range"},
     }
     if error is not None:
         raise Px4ReplayError(f"PX4 replay failed: {type(error).__name__}: {error} (logs in {run_dir})", result) from error
     if a.shape[0] == 0:
         raise Px4ReplayError(f"PX4 replay: no ODOMETRY inside the log's time span (logs in {run_dir})", result)
-    return result | {"truth": truth}
+    return result | {"truth": truth, "ekf2_ref": ekf2_ref}
 
 
 def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px4ReplayConfig(),
-               score_window_s: tuple[float, float] | None = None) -> dict:
+               score_window_s: tuple[float, float] | None = None, ulog_path: str | Path | None = None) -> dict:
     """Replay our flight log ``log_path`` through PX4 SITL's ekf2 (see the module doc).
 
     Returns a dict: ``ekf`` (ekf2's ODOMETRY in log time: ``t_s``, ``p_N_m``, ``v_N_m_s``),
@@ -454,8 +531,9 @@ def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px
     from harness.autopilots.px4.discover import Px4Install, find_px4
 
     install = px4_path if isinstance(px4_path, Px4Install) else find_px4(px4_path)
-    res = asyncio.run(_replay_async(Path(log_path), install, config))
+    res = asyncio.run(_replay_async(Path(log_path), install, config, None if ulog_path is None else Path(ulog_path)))
     truth = res.pop("truth")
+    ref = res.pop("ekf2_ref")
     t, p, v = (np.asarray(res["ekf"][k], float).reshape(-1, *([] if k == "t_s" else [3])) for k in ("t_s", "p_N_m", "v_N_m_s"))
     res["odometry"] = odometry_figures(t, p, v, truth, score_window_s)
     vt = np.column_stack([np.interp(t, truth["t_s"], truth["v_N"][:, k]) for k in range(3)])
@@ -465,4 +543,12 @@ def replay_px4(log_path: str | Path, px4_path=None, config: Px4ReplayConfig = Px
                               "position_N": {ax: err_stats(p[:, i] - pt[:, i]) for i, ax in enumerate("xyz")}}
     res["ekf"]["p_N_truth_m"] = pt.tolist()
     res["duration_s"] = float(truth["t_s"][-1] - truth["t_s"][0])
+    if ref is not None and ref["t_s"].size > 1:  # the ULog's own ekf2 beside the new one, over the scored window
+        a, b = res["odometry"]["window_s"]
+        m = (t >= max(a, ref["t_s"][0])) & (t <= min(b, ref["t_s"][-1]))
+        vr = np.column_stack([np.interp(t[m], ref["t_s"], ref["v_N"][:, k]) for k in range(3)])
+        d = v[m] - vr
+        res["against_flight_ekf2"] = {"topic": ref["topic"], "n": int(m.sum()), "window_s": [a, b],
+                                      "velocity_rms_m_s_axes": np.sqrt(np.mean(d**2, axis=0)).tolist() if m.any() else [],
+                                      "t_s": t[m].tolist(), "v_N_flight_m_s": vr.tolist()}
     return res

@@ -608,6 +608,7 @@ def replay(
     out: str | Path | None = None,
     px4_config=None,
     force: bool = False,
+    radar_log: str | Path | None = None,
 ) -> dict:
     """Replay a log through the estimators and an EKF; write the report when ``out`` is given.
 
@@ -622,6 +623,9 @@ def replay(
         pre-roll, run folder); None: its defaults (instance 6).
     force : write the report into an ``out`` that holds an earlier one (else `OutputError`,
         raised before the replay starts).
+    radar_log : with a PX4 ULog as ``log_path`` (``.ulg``, ``ekf="px4"``): our flight log whose radar
+        flow and range go with the ULog's own IMU, barometer and magnetometer through SITL ekf2; the
+        ULog's ekf2 estimate is scored beside the new one (``against_flight_ekf2``).
 
     Returns
     -------
@@ -648,7 +652,20 @@ def replay(
         from harness.replay.report import REPORT_FILES
 
         prepare_out_dir(out, REPORT_FILES, force, what="replay report", create=False)
-    if isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
+    is_ulog = str(log_path).lower().endswith(".ulg")
+    if is_ulog or radar_log is not None:
+        if not (is_ulog and radar_log is not None):
+            raise ReplayError(f"{Path(log_path).name}: a PX4 ULog is replayed with the radar of our flight log: "
+                              "uavsar replay FLIGHT.ulg --radar FLIGHT.mcap --ekf px4 (and --radar only with a .ulg)")
+        if getattr(ekf, "value", ekf) != EkfBackend.PX4.value:
+            raise ReplayError(f"{Path(log_path).name}: a ULog is replayed through PX4's ekf2 only (--ekf px4)")
+        if not Path(log_path).is_file() or not Path(radar_log).exists():
+            raise ReplayError(f"no such log: {log_path if not Path(log_path).is_file() else radar_log}")
+        install = _find_px4_or_raise(px4_path)
+        result = {"log": str(log_path), "radar_log": str(radar_log), "ekf_backend": EkfBackend.PX4.value,
+                  "source": "ulog", **replay_px4(radar_log, install, px4_config or Px4ReplayConfig(), cfg.score_window_s,
+                                                 ulog_path=log_path)}
+    elif isinstance(ekf, (str, EkfBackend)) and getattr(ekf, "value", ekf) == EkfBackend.PX4.value:
         result = {"log": str(log_path), "ekf_backend": EkfBackend.PX4.value,
                   **_replay_px4(Path(log_path), px4_path, cfg, px4_config)}
     elif isinstance(ekf, (str, EkfBackend)):

@@ -147,10 +147,11 @@ def _serve_px4(cfg: ServeConfig, fcfg: FlyConfig, install, stop: StopFlag, echo,
         if stop.signal is not None:
             stopped_by = stop.signal
         echo(f"stopping ({stopped_by}) at t={loop.t_s:.1f} s: writing the report")
-    finally:
+    finally:  # in order, whatever failed: the loop (if it ran), then PX4, then the sockets
         stop.event.set()
         loop.stop_event.set()
-        loop.join(15.0)
+        if loop.is_alive():
+            loop.join(15.0)
         origin.close()
         runner.stop()
         bridge.close()

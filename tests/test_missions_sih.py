@@ -11,6 +11,12 @@ landed and disarmed), written by the mission's own ``--report``.
 
 PX4 runs with its SIH defaults and only the RC-less, GCS-less failsafe settings
 (``harness/autopilots/px4/params/px4_v1_15_sih.params``). Instance 8 (API link UDP 14548).
+
+Measured (PX4 v1.15.3, this 2-core machine, SIH at real time): hover, box and altitude_steps 3 of 3;
+lateral_pass 2 of 3 (horizontal tracking RMS of PX4's own estimate against the setpoints 0.43,
+0.42, 0.535 m against the mission's 0.5); yaw_rotation failed its first run (vertical tracking
+0.2006 m against 0.2). The bounds are the missions' own, made for the harness's vehicle; not
+widened here.
 """
 
 from __future__ import annotations

@@ -40,6 +40,7 @@ from harness.world.pose_history import PoseHistory
 from harness.world.sensors import BaroModel, BaroParams, ImuModel, ImuParams, MagModel, MagParams
 from harness.world.vehicle import Vehicle, VehicleParams, VehicleState
 from radar_emulator.adc import AdcFrame, Impairments
+from radar_emulator.scene import SceneError
 from uavsar.measurements import FlowMeasurement, RangeMeasurement
 
 log = logging.getLogger(__name__)
@@ -362,57 +363,66 @@ class _RadarPipeline:
             t = time.perf_counter()
             fpose = sim.history.radar_pose_fn(cfg.front_mount)
             dpose = sim.history.radar_pose_fn(cfg.down_mount)
-            ff = self.emu_front.frame(fpose, t0)  # AdcFrame, or RangeFrame with front_domain="range"
-            front_cube = ff.rng_CVR if self.front_range else ff.adc_CVS
-            t_front = time.perf_counter()
-            df: AdcFrame = self.emu_down.frame(dpose, t0)
-            t_down = time.perf_counter()
-            timings["emulate_front_ms"] = (t_front - t) * 1e3
-            timings["emulate_down_ms"] = (t_down - t_front) * 1e3
-            timings["emulate_ms"] = (t_down - t) * 1e3
-            t = time.perf_counter()
-            alt = self.tracker.update(df.adc_CVS, t_mid) if df.adc_CVS is not None else None
-            if df.adc_CVS is not None and cfg.keep_down_adc_loops > 0:
-                down_adc = df.adc_CVS[: cfg.keep_down_adc_loops].copy()
-            if alt is None:
+            try:  # a radar inside the floor or a solid (a hard landing, a crash) renders nothing: a flagged frame
+                ff = self.emu_front.frame(fpose, t0)  # AdcFrame, or RangeFrame with front_domain="range"
+                t_front = time.perf_counter()
+                df: AdcFrame = self.emu_down.frame(dpose, t0)
+            except SceneError as exc:
+                ff = df = None
+                note = f"radar_blocked: {exc}"
+            if ff is None:
                 nan = float("nan")
-                rng_m = RangeMeasurement(t_mid, nan, 0.0, 0.0, 0, False, "dropped frame")
+                flow = FlowMeasurement(t_mid, 0.0, nan, nan, nan, nan, nan, 0, nan, False, "radar_blocked")
+                rng_m = RangeMeasurement(t_mid, nan, 0.0, 0.0, 0, False, "radar_blocked")
             else:
-                rng_m = range_measurement(alt)
-            timings["altimeter_ms"] = (time.perf_counter() - t) * 1e3
-            t = time.perf_counter()
-            if front_cube is not None:
-                from radar_emulator.onchip import point_cloud, point_cloud_from_range
-
-                if self.front_range:  # the spectra the on-chip chain's range FFT would make
-                    pc = point_cloud_from_range(ff.rng_CVR, self.front, self.pc_params)
-                else:
-                    pc = point_cloud(ff.adc_CVS, self.front, self.pc_params)
-                pts = pc.detections_N5
-                n_spur = int(sum(f.value for f in cfg.faults if f.kind == "spurious" and f.active(t0)))
-                if n_spur:
-                    pts = np.vstack([pts, _spurious(self.rng_est, n_spur, self.front.chirp.max_range_m, self.front.max_velocity_m_s)])
-                timings["pointcloud_ms"] = (time.perf_counter() - t) * 1e3
+                front_cube = ff.rng_CVR if self.front_range else ff.adc_CVS
+                t_down = time.perf_counter()
+                timings["emulate_front_ms"] = (t_front - t) * 1e3
+                timings["emulate_down_ms"] = (t_down - t_front) * 1e3
+                timings["emulate_ms"] = (t_down - t) * 1e3
                 t = time.perf_counter()
-                h_front = None
-                if alt is not None and alt.valid and np.isfinite(alt.range_m):
-                    from harness.world.frames import mounted_height_m
+                alt = self.tracker.update(df.adc_CVS, t_mid) if df.adc_CVS is not None else None
+                if df.adc_CVS is not None and cfg.keep_down_adc_loops > 0:
+                    down_adc = df.adc_CVS[: cfg.keep_down_adc_loops].copy()
+                if alt is None:
+                    nan = float("nan")
+                    rng_m = RangeMeasurement(t_mid, nan, 0.0, 0.0, 0, False, "dropped frame")
+                else:
+                    rng_m = range_measurement(alt)
+                timings["altimeter_ms"] = (time.perf_counter() - t) * 1e3
+                t = time.perf_counter()
+                if front_cube is not None:
+                    from radar_emulator.onchip import point_cloud, point_cloud_from_range
 
-                    h_front = mounted_height_m(alt.range_m, np.eye(3), cfg.down_mount, cfg.front_mount)
-                prior = self._last_v if (self._last_v is not None and t_mid - self._last_v_t <= 0.5) else None
-                vel = estimate_ego_velocity(pts, cfg.ego_solver, self.ego_params, self.rng_est, radar_height_m=h_front,
-                                            prior_v_R_m_s=prior)
-                timings["ego_velocity_ms"] = (time.perf_counter() - t) * 1e3
-                if cfg.down_velocity and df.adc_CVS is not None:
-                    vel = self._fuse_down(vel, df.adc_CVS, t0, timings)
-                if vel.valid:
-                    self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
-                front_adc = ff.adc_CVS if cfg.keep_front_adc and not self.front_range else None
-            else:
-                from uavsar.ego_velocity import EgoReason, invalid_estimate
+                    if self.front_range:  # the spectra the on-chip chain's range FFT would make
+                        pc = point_cloud_from_range(ff.rng_CVR, self.front, self.pc_params)
+                    else:
+                        pc = point_cloud(ff.adc_CVS, self.front, self.pc_params)
+                    pts = pc.detections_N5
+                    n_spur = int(sum(f.value for f in cfg.faults if f.kind == "spurious" and f.active(t0)))
+                    if n_spur:
+                        pts = np.vstack([pts, _spurious(self.rng_est, n_spur, self.front.chirp.max_range_m, self.front.max_velocity_m_s)])
+                    timings["pointcloud_ms"] = (time.perf_counter() - t) * 1e3
+                    t = time.perf_counter()
+                    h_front = None
+                    if alt is not None and alt.valid and np.isfinite(alt.range_m):
+                        from harness.world.frames import mounted_height_m
 
-                vel = invalid_estimate(0, EgoReason.TOO_FEW_POINTS, cfg.ego_solver, "dropped frame")
-            flow = replace(self.integrator.emit(t_emit, vel, rng_m), t_s=t_mid)
+                        h_front = mounted_height_m(alt.range_m, np.eye(3), cfg.down_mount, cfg.front_mount)
+                    prior = self._last_v if (self._last_v is not None and t_mid - self._last_v_t <= 0.5) else None
+                    vel = estimate_ego_velocity(pts, cfg.ego_solver, self.ego_params, self.rng_est, radar_height_m=h_front,
+                                                prior_v_R_m_s=prior)
+                    timings["ego_velocity_ms"] = (time.perf_counter() - t) * 1e3
+                    if cfg.down_velocity and df.adc_CVS is not None:
+                        vel = self._fuse_down(vel, df.adc_CVS, t0, timings)
+                    if vel.valid:
+                        self._last_v, self._last_v_t = np.asarray(vel.v_R_m_s, float), t_mid
+                    front_adc = ff.adc_CVS if cfg.keep_front_adc and not self.front_range else None
+                else:
+                    from uavsar.ego_velocity import EgoReason, invalid_estimate
+
+                    vel = invalid_estimate(0, EgoReason.TOO_FEW_POINTS, cfg.ego_solver, "dropped frame")
+                flow = replace(self.integrator.emit(t_emit, vel, rng_m), t_s=t_mid)
         return RadarFrameResult(
             t0_s=t0, t_mid_s=t_mid, flow=flow, range=rng_m, front_adc=front_adc, front_points=pts,
             altitude=alt, velocity=vel, truth_v_R_m_s=v_R_true, truth_range_m=float(rng_true),
